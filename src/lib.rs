@@ -31,6 +31,7 @@ pub mod bop;
 pub mod calibration;
 pub mod correspondence;
 pub mod debug;
+pub mod engine;
 pub mod ensemble;
 mod error;
 pub mod geometry;
@@ -43,5 +44,6 @@ pub mod report;
 pub mod rng;
 pub mod synth;
 
+pub use engine::{Detection, Engine, EngineConfig, MemberSource, SimulatedEnsemble};
 pub use error::{Error, Result};
 pub use geometry::{Intrinsics, Mesh, Pose};

@@ -3,10 +3,12 @@
 //! curves) and gives pixels; image helpers turn raw stage outputs (probabilities, 12-D queries, masks, scores)
 //! into colour images.
 
+pub mod detection;
 pub mod images;
 #[cfg(feature = "debug-ui")]
 pub mod view;
 
+pub use detection::detection_view;
 pub use images::{heatmap, overlay_masks, pca_rgb, DebugImage};
 #[cfg(feature = "debug-ui")]
 pub use view::render_view;

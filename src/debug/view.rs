@@ -74,7 +74,7 @@ fn draw_reliability(ui: &mut egui::Ui, view: &DebugView, side: f32) {
     );
     for (i, c) in view.reliability.iter().enumerate() {
         let y = plot.bottom() - 16.0 * (view.reliability.len() - i) as f32 - 4.0;
-        let x = plot.left() + side * 0.42;
+        let x = plot.left() + side * 0.30;
         painter.line_segment([Pos2::new(x, y), Pos2::new(x + 18.0, y)], Stroke::new(3.0, color(c.rgb)));
         painter.text(Pos2::new(x + 24.0, y), egui::Align2::LEFT_CENTER, &c.label, font.clone(), text);
     }

@@ -80,6 +80,8 @@ pub struct EstimatorConfig {
     pub refine_logz_samples: usize,
     /// Seed of every random choice.
     pub seed: u64,
+    /// Return every scored hypothesis with its score ([`MemberEstimate::hypotheses`]), for debug views.
+    pub keep_hypotheses: bool,
 }
 
 impl Default for EstimatorConfig {
@@ -93,6 +95,7 @@ impl Default for EstimatorConfig {
             refine: true,
             refine_logz_samples: 4096,
             seed: 0,
+            keep_hypotheses: false,
         }
     }
 }
@@ -104,7 +107,7 @@ pub struct Counts {
     pub sampled: usize,
     /// With at least one P3P solution.
     pub solved: usize,
-    /// Solved but removed by the spread, depth or facing test.
+    /// Solved but removed by the spread, depth or facing test (or an f32 solution that is not a rotation).
     pub pruned: usize,
     /// Scored (all survivors).
     pub scored: usize,
@@ -131,6 +134,9 @@ pub struct MemberEstimate {
     pub refine_note: Option<String>,
     /// BFGS report of the refinement.
     pub refine_report: Option<BfgsReport>,
+    /// Every scored hypothesis (pose, score), when [`EstimatorConfig::keep_hypotheses`]; else empty.
+    #[serde(skip)]
+    pub hypotheses: Vec<(Pose, f64)>,
 }
 
 /// Stage timings of one call, seconds (GPU stages include waiting for the queue).
@@ -172,6 +178,14 @@ impl serde::Serialize for Pose {
     }
 }
 
+/// max |RᵀR − I| a kept hypothesis may have (f32 solutions of good sets reach ~1e-6).
+pub const HYPOTHESIS_ROTATION_TOL: f64 = 1e-3;
+
+fn is_rotation(p: &Pose) -> bool {
+    let e = p.r.transpose() * p.r - nalgebra::Matrix3::identity();
+    e.iter().all(|x| x.abs() <= HYPOTHESIS_ROTATION_TOL) && p.r.determinant() > 0.0 && p.t_mm.iter().all(|x| x.is_finite())
+}
+
 /// Picks the best kept hypothesis of one item: counts, pose, score, reason.
 pub fn select_best(hyps: &[CpuHyp], scores: &[f64]) -> (Counts, Option<(usize, f64)>, Option<String>) {
     let mut c = Counts { sampled: hyps.len(), ..Default::default() };
@@ -181,6 +195,11 @@ pub fn select_best(hyps: &[CpuHyp], scores: &[f64]) -> (Counts, Option<(usize, f
         match h.status {
             status::INVALID_DRAW => invalid += 1,
             status::NO_SOLUTION => {}
+            status::KEPT if !is_rotation(&h.pose) => {
+                // f32 P3P can return a non-rotation on an ill-conditioned set: never let it win.
+                c.solved += 1;
+                c.pruned += 1;
+            }
             status::KEPT => {
                 c.solved += 1;
                 c.scored += 1;
@@ -284,6 +303,15 @@ pub fn estimate(
         let h: Vec<CpuHyp> = hyps[r.clone()].iter().map(to_cpu_hyp).collect();
         let s: Vec<f64> = scores[r].iter().map(|s| s[0] as f64).collect();
         let (counts, best, reason) = select_best(&h, &s);
+        let kept = if cfg.keep_hypotheses {
+            h.iter()
+                .zip(&s)
+                .filter(|(hh, sc)| hh.status == status::KEPT && sc.is_finite() && is_rotation(&hh.pose))
+                .map(|(hh, &sc)| (hh.pose, sc))
+                .collect()
+        } else {
+            Vec::new()
+        };
         out[di].push(MemberEstimate {
             member: mi,
             detection_id: detections[di].detection_id,
@@ -294,6 +322,7 @@ pub fn estimate(
             reason,
             refine_note: None,
             refine_report: None,
+            hypotheses: kept,
         });
     }
     timings.select_s = t.elapsed().as_secs_f64();

@@ -55,7 +55,7 @@ fn bar(total: u64, what: &str) -> indicatif::ProgressBar {
     b
 }
 
-fn run_eval(
+pub fn run_eval(
     args: &EvalArgs,
     results_csv: &Path,
     gpu: Option<(&GpuContext, &Renderer)>,

@@ -287,7 +287,7 @@ pub fn ensemble_stats_cmd(a: &EnsembleStatsArgs) -> Result<Value> {
     Ok(result)
 }
 
-fn plots_for_domain(out: &Path, d: &DomainReport) -> Result<Vec<PathBuf>> {
+pub fn plots_for_domain(out: &Path, d: &DomainReport) -> Result<Vec<PathBuf>> {
     let mut files = Vec::new();
     if d.representations.is_empty() {
         return Ok(files);

@@ -1,8 +1,11 @@
 //! The `posemble` command line: a thin layer over the library. Every subcommand validates its arguments,
 //! calls the library and prints JSON on stdout. Exit codes: 0 success, 1 error (message on stderr), 2 usage.
 
+mod bench;
 mod bop_eval;
 mod calibration;
+mod debug_view;
+mod infer;
 mod nets;
 
 use anyhow::{Context, Result};
@@ -103,19 +106,20 @@ enum Cmd {
         #[arg(long)]
         cpu: bool,
     },
-    /// The main job on the shipped data: synthesise a small scene from the shipped models, read it back and
-    /// report what is in it.
-    Demo {
-        /// A BOP models folder (default: the shipped T-LESS-like parts).
-        #[arg(long)]
-        models: Option<PathBuf>,
-        /// Output folder.
-        #[arg(long, default_value = "out/demo")]
-        out: PathBuf,
-        /// Seed.
-        #[arg(long, default_value_t = 7)]
-        seed: u64,
-    },
+    /// The main job: synthesise a small scene from the shipped models, run a 10-member ensemble on it end to end
+    /// (SIMULATED unless --weights is given), evaluate (BOP AR, UCS per representation) and write a debug PNG.
+    Demo(infer::DemoArgs),
+    /// Run an ensemble over a BOP dataset: one BOP19 CSV per member and for the ensemble mean, a JSON line per
+    /// image with every detection's member poses, mean and standard deviations, and (where the dataset has GT)
+    /// the BOP and calibration reports. Resumable: rerun the same command to continue.
+    Infer(infer::InferArgs),
+    /// Per detection (or GT crop) and member, the poses as JSON lines and BOP19 CSVs (infer without reports).
+    Estimate(infer::InferArgs),
+    /// The debug view of one detection, rendered headless with egui to a PNG.
+    Debug(infer::DebugArgs),
+    /// Per-stage throughput for N ∈ {1, 5, 10} members against the device's measured FLOP and byte floors;
+    /// prints a table and writes JSON.
+    Bench(bench::BenchArgs),
     /// Writes N new SurfEmb members (He-normal convs, identity BN, SIREN init) as DIR/member_NN.safetensors.
     InitEnsemble {
         /// Members.
@@ -279,7 +283,11 @@ fn run(cli: Cli) -> Result<Value> {
         Cmd::EnsembleStats(a) => calibration::ensemble_stats_cmd(&a),
         Cmd::Uncertainty(a) => calibration::uncertainty(&a),
         Cmd::UcsSim(a) => calibration::ucs_sim(&a),
-        Cmd::Demo { models, out, seed } => demo(models.unwrap_or_else(default_models), &out, seed),
+        Cmd::Demo(a) => infer::demo(&a),
+        Cmd::Infer(a) => infer::infer(&a),
+        Cmd::Estimate(a) => infer::estimate(&a),
+        Cmd::Debug(a) => infer::debug(&a),
+        Cmd::Bench(a) => bench::bench(&a),
         Cmd::InitEnsemble { members, objects, seed, out } => nets::init_ensemble(members, objects, seed, &out),
         Cmd::Forward { weights, object_index, image, input, rotation_ensemble, out } => {
             nets::forward(&weights, object_index, image.as_deref(), input.as_deref(), rotation_ensemble, &out)
@@ -294,7 +302,7 @@ fn run(cli: Cli) -> Result<Value> {
     }
 }
 
-fn default_models() -> PathBuf {
+pub fn default_models() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/models/tless_like")
 }
 
@@ -395,7 +403,7 @@ fn render(model: &Path, camera: &Path, pose_path: &Path, out: &Path) -> Result<V
     }))
 }
 
-fn synth(models_dir: &Path, out: &Path, cfg: &SynthConfig) -> Result<Value> {
+pub fn synth(models_dir: &Path, out: &Path, cfg: &SynthConfig) -> Result<Value> {
     let models = ModelSet::load(models_dir)?;
     let ctx = GpuContext::new()?;
     let renderer = Renderer::new(&ctx)?;
@@ -412,42 +420,5 @@ fn synth(models_dir: &Path, out: &Path, cfg: &SynthConfig) -> Result<Value> {
         "adapter": ctx.info.name,
         "seconds": t0.elapsed().as_secs_f64(),
         "summary": summary,
-    }))
-}
-
-fn demo(models_dir: PathBuf, out: &Path, seed: u64) -> Result<Value> {
-    let cfg = SynthConfig { scenes: 1, images_per_scene: 3, seed, ..Default::default() };
-    let written = synth(&models_dir, out, &cfg)?;
-    // Read the dataset back, as a user's tool would.
-    let ds = bop::BopDataset::open(out, "test")?;
-    let split = ds.split_target_instances()?;
-    let mut images = Vec::new();
-    for &scene_id in &ds.scene_ids {
-        let scene = ds.scene(scene_id)?;
-        let (gt, info) = scene.gt_and_info()?;
-        for im_id in scene.image_ids() {
-            let objs: Vec<Value> = gt[&im_id]
-                .iter()
-                .zip(&info[&im_id])
-                .map(|(g, i)| {
-                    json!({
-                        "obj_id": g.obj_id,
-                        "t_mm": [g.pose.t_mm.x, g.pose.t_mm.y, g.pose.t_mm.z],
-                        "visib_fract": i.visib_fract,
-                        "bbox_visib": i.bbox_visib,
-                    })
-                })
-                .collect();
-            images.push(json!({ "scene_id": scene_id, "im_id": im_id, "objects": objs }));
-        }
-    }
-    Ok(json!({
-        "job": "demo: synthetic BOP scene from the shipped models (ensemble inference arrives with later issues)",
-        "models": models_dir,
-        "dataset": written,
-        "targets": ds.targets.as_ref().map_or(0, |t| t.len()),
-        "in_domain_instances": split.in_domain.len(),
-        "out_of_domain_instances": split.out_of_domain.len(),
-        "images": images,
     }))
 }

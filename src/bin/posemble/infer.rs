@@ -1,0 +1,661 @@
+//! `posemble infer`, `posemble estimate`, `posemble debug`, `posemble demo`: the engine over a dataset, its
+//! reports (BOP AR per member and for the ensemble mean, calibration per representation), and the debug view.
+
+use crate::bop_eval::EvalArgs;
+use crate::calibration::plots_for_domain;
+use anyhow::{Context, Result};
+use posemble::calibration::evaluation::{evaluate_dataset, DomainReport, EvalConfig as CalEvalConfig};
+use posemble::engine::runner::{image_detections, run_dataset, run_images, DetectionSource, RunConfig, RunSummary};
+use posemble::engine::{DetectionResult, Engine, EngineConfig, MemberSource, SimulatedEnsemble};
+use posemble::ensemble::Representation;
+use posemble::gpu::GpuContext;
+use posemble::io::bop::BopDataset;
+use posemble::io::models::ModelSet;
+use posemble::io::models_info::read_models_info;
+use posemble::io::results_csv::read_results_csv;
+use posemble::Error;
+use serde_json::{json, Value};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// How the engine is built (shared by infer, estimate, debug, demo).
+#[derive(clap::Args, Clone, Debug)]
+pub struct EngineOpts {
+    /// SurfEmb .ckpt or .safetensors members (repeat, or a folder): run the real networks.
+    #[arg(long)]
+    pub weights: Vec<PathBuf>,
+    /// obj_ids in the checkpoints' object order, comma-separated (default: the models' ids, sorted).
+    #[arg(long, value_delimiter = ',')]
+    pub object_ids: Vec<u32>,
+    /// SurfEmb's 4-rotation test-time ensemble (networks only).
+    #[arg(long)]
+    pub rotation_ensemble: bool,
+    /// Run the SIMULATED ensemble (no trained weights needed; uses the dataset's GT poses to fake the networks).
+    #[arg(long)]
+    pub simulated: bool,
+    /// Members of the simulated ensemble.
+    #[arg(long, default_value_t = 10)]
+    pub members: usize,
+    /// Query noise σ of the simulated members (keys have amplitude 2.5).
+    #[arg(long, default_value_t = 0.3, alias = "simulated-sigma")]
+    pub sigma: f64,
+    /// Fraction of wrong correspondences of the simulated members.
+    #[arg(long, default_value_t = 0.1)]
+    pub outliers: f64,
+    /// Crop side in px (divisible by 32 for networks).
+    #[arg(long)]
+    pub res: Option<u32>,
+    /// Hypotheses per member and detection.
+    #[arg(long)]
+    pub hypotheses: Option<usize>,
+    /// Surface samples per object (m).
+    #[arg(long)]
+    pub samples: Option<usize>,
+    /// Skip the local refinement.
+    #[arg(long)]
+    pub no_refine: bool,
+    /// Small sizes for a CPU driver: crop 96 px, m = 4 000, 1 000 hypotheses (each overridable).
+    #[arg(long)]
+    pub quick: bool,
+    /// Seed of every random choice.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+}
+
+impl EngineOpts {
+    pub fn config(&self) -> Result<EngineConfig> {
+        let mut c = if self.quick { EngineConfig::quick() } else { EngineConfig::default() };
+        if let Some(r) = self.res {
+            if r == 0 {
+                anyhow::bail!("--res must be > 0");
+            }
+            c.crop.res_px = r;
+        }
+        if let Some(h) = self.hypotheses {
+            c.estimator.n_hyp = h;
+        }
+        if let Some(m) = self.samples {
+            c.surface_samples = m;
+        }
+        c.estimator.refine = !self.no_refine;
+        c.estimator.seed = self.seed;
+        c.seed = self.seed;
+        Ok(c)
+    }
+
+    /// A JSON description for resumable runs and reports.
+    pub fn fingerprint(&self, cfg: &EngineConfig) -> Value {
+        json!({
+            "source": if self.simulated { "SIMULATED" } else { "networks" },
+            "weights": self.weights, "object_ids": self.object_ids, "rotation_ensemble": self.rotation_ensemble,
+            "members": if self.simulated { self.members } else { 0 }, "sigma": self.sigma, "outliers": self.outliers,
+            "res_px": cfg.crop.res_px, "n_hyp": cfg.estimator.n_hyp, "surface_samples": cfg.surface_samples,
+            "refine": cfg.estimator.refine, "seed": self.seed,
+        })
+    }
+
+    pub fn build<'g>(&self, ctx: &'g GpuContext, models: &ModelSet) -> Result<Engine<'g>> {
+        let cfg = self.config()?;
+        let source = if self.simulated {
+            if !self.weights.is_empty() {
+                anyhow::bail!("pass either --weights or --simulated, not both");
+            }
+            if self.members < 2 {
+                anyhow::bail!("--members must be ≥ 2 for an ensemble, got {}", self.members);
+            }
+            MemberSource::Simulated(SimulatedEnsemble {
+                members: self.members,
+                sigma: self.sigma,
+                outlier_fraction: self.outliers,
+                seed: self.seed,
+                ..Default::default()
+            })
+        } else {
+            if self.weights.is_empty() {
+                anyhow::bail!(
+                    "no ensemble: pass --weights (SurfEmb checkpoints or safetensors) or --simulated \
+                     (the repository ships no trained weights)"
+                );
+            }
+            let ensemble = posemble::nets::Ensemble::load(ctx, &self.weights)?;
+            let ids = if self.object_ids.is_empty() { models.ids() } else { self.object_ids.clone() };
+            if ids.len() > ensemble.n_objects() {
+                anyhow::bail!(
+                    "{} object ids but the checkpoints hold {} objects: pass --object-ids",
+                    ids.len(),
+                    ensemble.n_objects()
+                );
+            }
+            let object_index: BTreeMap<u32, usize> = ids.iter().enumerate().map(|(i, &id)| (id, i)).collect();
+            MemberSource::Networks { ensemble, object_index, rotation_ensemble: self.rotation_ensemble }
+        };
+        Ok(Engine::new(ctx, models, source, cfg)?)
+    }
+}
+
+/// `infer` / `estimate` arguments.
+#[derive(clap::Args, Clone, Debug)]
+pub struct InferArgs {
+    /// BOP dataset folder.
+    #[arg(long)]
+    pub dataset: PathBuf,
+    /// Split folder name.
+    #[arg(long, default_value = "test")]
+    pub test_split: String,
+    /// BOP default-detections file (JSON or .json.gz).
+    #[arg(long, conflicts_with = "gt_crops")]
+    pub detections: Option<PathBuf>,
+    /// One detection per GT instance of the targets, boxed by its visible box.
+    #[arg(long)]
+    pub gt_crops: bool,
+    /// Models folder (default: DATASET/models).
+    #[arg(long)]
+    pub models: Option<PathBuf>,
+    /// Stop after this many images.
+    #[arg(long)]
+    pub max_images: Option<usize>,
+    /// Pass depth images to the engine (depth refinement).
+    #[arg(long)]
+    pub depth: bool,
+    /// Skip the reports (BOP evaluation and calibration) even where the dataset has GT.
+    #[arg(long)]
+    pub no_eval: bool,
+    /// Skip VSD in the BOP evaluation (faster; AR_VSD and AR are then null).
+    #[arg(long)]
+    pub no_vsd: bool,
+    /// Output folder (resumable: rerun the same command to continue).
+    #[arg(long)]
+    pub out: PathBuf,
+    #[command(flatten)]
+    pub engine: EngineOpts,
+}
+
+fn models_dir(dataset: &Path, models: Option<&Path>) -> PathBuf {
+    models.map(Path::to_path_buf).unwrap_or_else(|| dataset.join("models"))
+}
+
+fn detection_source(a: &InferArgs) -> Result<DetectionSource> {
+    match (&a.detections, a.gt_crops) {
+        (Some(p), false) => Ok(DetectionSource::File(p.clone())),
+        (None, true) => Ok(DetectionSource::GtCrops),
+        (None, false) => anyhow::bail!("pass --detections FILE or --gt-crops"),
+        (Some(_), true) => anyhow::bail!("--detections and --gt-crops exclude each other"),
+    }
+}
+
+fn progress_bar(total: u64) -> indicatif::ProgressBar {
+    let b = indicatif::ProgressBar::new(total);
+    b.set_style(
+        indicatif::ProgressStyle::with_template("infer {bar:30} {pos}/{len} images  {msg}  eta {eta}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    b
+}
+
+/// Everything an infer run produced.
+pub struct InferOutput {
+    pub summary: RunSummary,
+    pub value: Value,
+    pub calibration: Vec<DomainReport>,
+}
+
+fn per_detection_ms(s: &RunSummary) -> Value {
+    let n = s.detections.max(1) as f64;
+    let t = &s.timings;
+    let ms = |x: f64| x * 1000.0 / n;
+    json!({
+        "crop": ms(t.crop_s), "members": ms(t.members_s), "logz": ms(t.logz_s), "sample": ms(t.sample_s),
+        "p3p": ms(t.p3p_s), "score": ms(t.score_s), "select": ms(t.select_s), "refine": ms(t.refine_s),
+        "stats": ms(t.stats_s), "total": ms(t.total_s),
+    })
+}
+
+/// `posemble infer` (and `estimate` with `eval = false`).
+pub fn infer_run(a: &InferArgs, eval: bool) -> Result<InferOutput> {
+    let ctx = GpuContext::shared()?;
+    let mdir = models_dir(&a.dataset, a.models.as_deref());
+    let models = ModelSet::load(&mdir)?;
+    let engine = a.engine.build(ctx, &models)?;
+    let cfg = RunConfig {
+        dataset: a.dataset.clone(),
+        split: a.test_split.clone(),
+        detections: detection_source(a)?,
+        out: a.out.clone(),
+        max_images: a.max_images,
+        use_depth: a.depth,
+        fingerprint: a.engine.fingerprint(&engine.config),
+    };
+    let label = engine.source().label();
+    eprintln!("posemble: {} ensemble of {} members on {}", label, engine.members(), ctx.info.name);
+    let bar = progress_bar(0);
+    let t0 = std::time::Instant::now();
+    let summary = run_dataset(&engine, &cfg, |done, total, dets| {
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
+        let s = t0.elapsed().as_secs_f64().max(1e-9);
+        bar.set_message(format!("{dets} detections  {:.2} det/s", dets as f64 / s));
+    })?;
+    bar.finish_and_clear();
+    let mut v = json!({
+        "ensemble": label,
+        "members": engine.members(),
+        "adapter": ctx.info.name,
+        "run": summary,
+        "per_detection_ms": per_detection_ms(&summary),
+        "seconds": t0.elapsed().as_secs_f64(),
+    });
+    let mut calibration = Vec::new();
+    let ds = BopDataset::open(&a.dataset, &a.test_split)?;
+    let has_gt = ds.targets.is_some() && ds.scene_ids.iter().all(|&s| ds.scene(s).is_ok_and(|sc| sc.gt.is_some()));
+    if eval && !a.no_eval && has_gt {
+        let (bop, cal) = reports(ctx, engine.renderer(), a, &summary)?;
+        v["bop"] = bop.0;
+        v["bop_files"] = bop.1;
+        v["calibration"] = cal.0;
+        v["calibration_files"] = cal.1;
+        calibration = cal.2;
+    } else if eval && !a.no_eval {
+        v["reports"] = json!("skipped: the dataset has no GT (scene_gt.json, targets)");
+    }
+    let path = a.out.join("summary.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&v)?).map_err(|e| Error::io(&path, e))?;
+    v["summary_json"] = json!(path);
+    Ok(InferOutput { summary, value: v, calibration })
+}
+
+type Reports = ((Value, Value), (Value, Value, Vec<DomainReport>));
+
+fn reports(ctx: &GpuContext, renderer: &posemble::render::Renderer, a: &InferArgs, s: &RunSummary) -> Result<Reports> {
+    // BOP: every member and the ensemble mean.
+    let eval_args = EvalArgs {
+        dataset: a.dataset.clone(),
+        targets: None,
+        split: "all".into(),
+        test_split: a.test_split.clone(),
+        models: a.models.clone(),
+        no_vsd: a.no_vsd,
+        vsd_delta_mm: 15.0,
+    };
+    let bop_dir = a.out.join("bop");
+    std::fs::create_dir_all(&bop_dir).map_err(|e| Error::io(&bop_dir, e))?;
+    let mut member_ar = Vec::new();
+    let mut files = Vec::new();
+    for (i, csv) in s.member_csvs.iter().enumerate() {
+        let rep = crate::bop_eval::run_eval(&eval_args, csv, Some((ctx, renderer)), &format!("bop member {i:02}"))?;
+        let p = bop_dir.join(format!("member_{i:02}.json"));
+        std::fs::write(&p, rep.to_json().to_pretty()).map_err(|e| Error::io(&p, e))?;
+        files.push(p);
+        member_ar.push(rep.summary());
+    }
+    let rep = crate::bop_eval::run_eval(&eval_args, &s.ensemble_csv, Some((ctx, renderer)), "bop ensemble")?;
+    let p = bop_dir.join("ensemble_mean.json");
+    std::fs::write(&p, rep.to_json().to_pretty()).map_err(|e| Error::io(&p, e))?;
+    files.push(p);
+    let ens = rep.summary();
+    let field = |v: &Value, k: &str| v.get(k).and_then(Value::as_f64);
+    let ar_of = |v: &Value| json!({ "AR": v["AR"], "AR_VSD": v["AR_VSD"], "AR_MSSD": v["AR_MSSD"], "AR_MSPD": v["AR_MSPD"] });
+    let mut baseline = serde_json::Map::new();
+    for k in ["AR", "AR_VSD", "AR_MSSD", "AR_MSPD"] {
+        let xs: Vec<f64> = member_ar.iter().filter_map(|v| field(v, k)).collect();
+        if !xs.is_empty() {
+            let m = xs.iter().sum::<f64>() / xs.len() as f64;
+            let sd = (xs.iter().map(|x| (x - m).powi(2)).sum::<f64>() / xs.len() as f64).sqrt();
+            baseline.insert(k.into(), json!({ "mean": m, "std": sd }));
+        }
+    }
+    let bop = json!({
+        "ensemble_mean": ar_of(&ens),
+        "members_mean_std": baseline,
+        "members": member_ar.iter().map(ar_of).collect::<Vec<_>>(),
+    });
+
+    // Calibration over the member CSVs.
+    let members = s.member_csvs.iter().map(read_results_csv).collect::<Result<Vec<_>, _>>()?;
+    let ds = BopDataset::open(&a.dataset, &a.test_split)?;
+    let mdir = models_dir(&a.dataset, a.models.as_deref());
+    let info = read_models_info(mdir.join("models_info.json"))?;
+    let (domains, unmatched) = evaluate_dataset(&ds, &members, &info, &CalEvalConfig::default())?;
+    let cal_dir = a.out.join("calibration");
+    std::fs::create_dir_all(&cal_dir).map_err(|e| Error::io(&cal_dir, e))?;
+    let mut plots = Vec::new();
+    for d in &domains {
+        plots.extend(plots_for_domain(&cal_dir, d)?);
+    }
+    let jp = cal_dir.join("uncertainty.json");
+    std::fs::write(&jp, serde_json::to_string_pretty(&json!({ "unmatched_gt_instances": unmatched, "domains": domains }))?)
+        .map_err(|e| Error::io(&jp, e))?;
+    let ucs: Vec<Value> = domains
+        .iter()
+        .map(|d| {
+            let reps: serde_json::Map<String, Value> = d
+                .representations
+                .iter()
+                .filter_map(|r| r.pooled.as_ref().map(|p| (r.representation.clone(), json!(p.metrics.ucs))))
+                .collect();
+            json!({ "domain": d.domain, "instances": d.instances, "ucs_pooled": reps })
+        })
+        .collect();
+    Ok(((bop, json!(files)), (json!(ucs), json!({ "json": jp, "plots": plots }), domains)))
+}
+
+/// `posemble infer`.
+pub fn infer(a: &InferArgs) -> Result<Value> {
+    Ok(infer_run(a, true)?.value)
+}
+
+/// `posemble estimate`: per detection and member the poses (images.jsonl) and BOP19 CSVs, no reports.
+pub fn estimate(a: &InferArgs) -> Result<Value> {
+    Ok(infer_run(a, false)?.value)
+}
+
+/// `posemble debug` arguments.
+#[derive(clap::Args, Clone, Debug)]
+pub struct DebugArgs {
+    /// BOP dataset folder.
+    #[arg(long)]
+    pub dataset: PathBuf,
+    /// Split folder name.
+    #[arg(long, default_value = "test")]
+    pub test_split: String,
+    /// Index of the detection (in run order: images sorted by scene and image id, detections in file order).
+    #[arg(long, default_value_t = 0)]
+    pub detection: usize,
+    /// BOP default-detections file (default: GT crops).
+    #[arg(long)]
+    pub detections: Option<PathBuf>,
+    /// Models folder (default: DATASET/models).
+    #[arg(long)]
+    pub models: Option<PathBuf>,
+    /// Output PNG.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Width and height of the PNG, px.
+    #[arg(long, default_value_t = 1280)]
+    pub width: u32,
+    #[arg(long, default_value_t = 900)]
+    pub height: u32,
+    #[command(flatten)]
+    pub engine: EngineOpts,
+}
+
+/// Finds the `index`-th detection of the dataset and runs its image with debug data kept.
+fn debug_detection<'g>(
+    engine: &Engine<'g>,
+    ds: &BopDataset,
+    source: &DetectionSource,
+    index: usize,
+) -> Result<(u32, u32, DetectionResult, Vec<DetectionResult>)> {
+    let file_dets = match source {
+        DetectionSource::File(p) => {
+            let mut m: BTreeMap<(u32, u32), Vec<_>> = BTreeMap::new();
+            for d in posemble::io::detections::read_detections(p)? {
+                m.entry((d.scene_id, d.im_id)).or_default().push(d);
+            }
+            m
+        }
+        DetectionSource::GtCrops => BTreeMap::new(),
+    };
+    let mut seen = 0;
+    for (scene_id, im_id) in run_images(ds)? {
+        let scene = ds.scene(scene_id)?;
+        let (dets, _) = image_detections(ds, &scene, im_id, source, &file_dets)?;
+        if index < seen + dets.len() {
+            let rgb = scene.read_rgb(im_id)?;
+            let cam = scene.camera(im_id)?;
+            let r = engine.estimate_frame(posemble::engine::frame_id(scene_id, im_id), &rgb, &cam.k, &dets, None)?;
+            let all = r.detections.clone();
+            return Ok((scene_id, im_id, r.detections[index - seen].clone(), all));
+        }
+        seen += dets.len();
+    }
+    anyhow::bail!("--detection {index}: the dataset has only {seen} detections")
+}
+
+const REP_COLOURS: [[u8; 3]; 5] = [[31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40], [148, 103, 189]];
+
+/// Reliability curves of a calibration report's domain "all" (pooled per representation).
+pub fn curves_from_report(domains: &[DomainReport]) -> Vec<posemble::debug::Curve> {
+    let Some(d) = domains.iter().find(|d| d.domain == "all") else { return Vec::new() };
+    d.representations
+        .iter()
+        .enumerate()
+        .filter_map(|(i, r)| {
+            let p = r.pooled.as_ref()?;
+            Some(posemble::debug::Curve {
+                label: format!("{} UCS {:.3}", r.representation, p.metrics.ucs),
+                points: p.reliability.expected.iter().copied().zip(p.reliability.observed.iter().copied()).collect(),
+                rgb: REP_COLOURS[i % REP_COLOURS.len()],
+            })
+        })
+        .collect()
+}
+
+/// Curves over one image's detections (what `debug` shows without a dataset-level report).
+fn curves_from_detections(dets: &[DetectionResult]) -> Vec<posemble::debug::Curve> {
+    use posemble::calibration::reliability::{reliability_diagram, uniform_levels, ProportionType};
+    let Ok(levels) = uniform_levels(0.1) else { return Vec::new() };
+    Representation::ALL
+        .iter()
+        .enumerate()
+        .filter_map(|(i, &rep)| {
+            let (mut mu, mut sd, mut y) = (Vec::new(), Vec::new(), Vec::new());
+            for d in dets {
+                let (Some(s), Some(gt)) = (&d.ensemble, d.detection.gt_pose) else { continue };
+                let Ok((_, c)) = s.target_components(&gt) else { continue };
+                for k in 0..c.get(rep).len() {
+                    if s.std.get(rep)[k] > 0.0 {
+                        mu.push(s.mean.get(rep)[k]);
+                        sd.push(s.std.get(rep)[k]);
+                        y.push(c.get(rep)[k]);
+                    }
+                }
+            }
+            let diag = reliability_diagram(&mu, &sd, &y, &levels, ProportionType::Quantile).ok()?;
+            Some(posemble::debug::Curve {
+                label: format!("{} ({} values)", rep.name(), mu.len()),
+                points: diag.expected.iter().copied().zip(diag.observed.iter().copied()).collect(),
+                rgb: REP_COLOURS[i % REP_COLOURS.len()],
+            })
+        })
+        .collect()
+}
+
+/// Builds and writes the debug view of one detection.
+#[allow(clippy::too_many_arguments)]
+pub fn write_debug_view(
+    engine: &Engine,
+    scene_id: u32,
+    im_id: u32,
+    index: usize,
+    det: &DetectionResult,
+    curves: Vec<posemble::debug::Curve>,
+    curves_note: &str,
+    out: &Path,
+    size: (u32, u32),
+) -> Result<PathBuf> {
+    crate::debug_view::write(engine, scene_id, im_id, index, det, curves, curves_note, out, size)
+}
+
+/// `posemble debug`.
+pub fn debug(a: &DebugArgs) -> Result<Value> {
+    let ctx = GpuContext::shared()?;
+    let models = ModelSet::load(models_dir(&a.dataset, a.models.as_deref()))?;
+    let mut opts = a.engine.clone();
+    if opts.weights.is_empty() && !opts.simulated {
+        anyhow::bail!("pass --weights or --simulated");
+    }
+    opts.quick |= opts.res.is_none() && opts.simulated;
+    let mut engine = opts.build(ctx, &models)?;
+    engine.config.keep_debug = true;
+    let ds = BopDataset::open(&a.dataset, &a.test_split)?;
+    let source = a.detections.clone().map_or(DetectionSource::GtCrops, DetectionSource::File);
+    let (scene_id, im_id, det, all) = debug_detection(&engine, &ds, &source, a.detection)?;
+    let curves = curves_from_detections(&all);
+    let path = write_debug_view(
+        &engine,
+        scene_id,
+        im_id,
+        a.detection,
+        &det,
+        curves,
+        &format!("reliability over the {} detections of this image", all.len()),
+        &a.out,
+        (a.width, a.height),
+    )
+    .context("debug view")?;
+    Ok(json!({
+        "png": path, "scene_id": scene_id, "im_id": im_id, "obj_id": det.detection.obj_id,
+        "ensemble": engine.source().label(), "members_with_pose": det.member_poses.len(), "reason": det.reason,
+    }))
+}
+
+/// `posemble demo` arguments.
+#[derive(clap::Args, Clone, Debug)]
+pub struct DemoArgs {
+    /// A BOP models folder (default: the shipped T-LESS-like parts).
+    #[arg(long)]
+    pub models: Option<PathBuf>,
+    /// Output folder.
+    #[arg(long, default_value = "out/demo")]
+    pub out: PathBuf,
+    /// Images to synthesise (one scene).
+    #[arg(long, default_value_t = 3)]
+    pub images: u32,
+    /// Skip VSD in the BOP evaluation.
+    #[arg(long)]
+    pub no_vsd: bool,
+    #[command(flatten)]
+    pub engine: EngineOpts,
+}
+
+fn pose_from(v: &Value) -> Option<posemble::Pose> {
+    let r: Vec<f64> = v.get("R")?.as_array()?.iter().filter_map(Value::as_f64).collect();
+    let t: Vec<f64> = v.get("t")?.as_array()?.iter().filter_map(Value::as_f64).collect();
+    posemble::Pose::from_bop(&r, &t).ok()
+}
+
+/// Per detection: GT, mean, std and error vs GT (read back from the run's JSON lines, as a user's tool would).
+fn detection_table(dataset: &Path, run: &RunSummary, models_dir: &Path) -> Result<Vec<Value>> {
+    use posemble::ensemble::{align_to, ContinuousMode};
+    use posemble::geometry::rotation::geodesic_angle_rad;
+    let info = read_models_info(models_dir.join("models_info.json"))?;
+    let ds = BopDataset::open(dataset, "test")?;
+    let text = std::fs::read_to_string(&run.images_jsonl).map_err(|e| Error::io(&run.images_jsonl, e))?;
+    let mut rows = Vec::new();
+    for line in text.lines().filter(|l| !l.trim().is_empty()) {
+        let v: Value = serde_json::from_str(line).map_err(|e| Error::parse(&run.images_jsonl, "line", e.to_string()))?;
+        let (scene_id, im_id) = (v["scene_id"].as_u64().unwrap_or(0) as u32, v["im_id"].as_u64().unwrap_or(0) as u32);
+        let scene = ds.scene(scene_id)?;
+        let gt_list = scene.gt.as_ref().and_then(|g| g.get(&im_id));
+        for d in v["detections"].as_array().into_iter().flatten() {
+            let obj_id = d["obj_id"].as_u64().unwrap_or(0) as u32;
+            let gt = d["gt_id"].as_u64().and_then(|g| gt_list.and_then(|l| l.get(g as usize))).map(|g| g.pose);
+            let mean = d["ensemble"].get("mean_pose").and_then(pose_from);
+            let syms = info.get(&obj_id).map(|i| i.symmetries.clone()).unwrap_or_default();
+            let err = match (gt, mean) {
+                (Some(g), Some(m)) => align_to(&g, &m, &syms, ContinuousMode::Exact).ok().map(|a| {
+                    json!({ "rot_deg": geodesic_angle_rad(&m.r, &a.r).to_degrees(), "t_mm": (m.t_mm - a.t_mm).norm() })
+                }),
+                _ => None,
+            };
+            let std = &d["ensemble"]["std"];
+            rows.push(json!({
+                "scene_id": scene_id, "im_id": im_id, "obj_id": obj_id,
+                "gt_t_mm": gt.map(|g| [g.t_mm.x, g.t_mm.y, g.t_mm.z]),
+                "mean_t_mm": mean.map(|m| [m.t_mm.x, m.t_mm.y, m.t_mm.z]),
+                "mean_R": mean.map(|m| m.r_row_major()),
+                "std_t_mm": std.get("translation"),
+                "std_rotvec_rad": std.get("rotvec"),
+                "error_vs_gt": err,
+                "members_with_pose": d["members"].as_array().map_or(0, |m| m.iter().filter(|x| !x["pose"].is_null()).count()),
+                "reason": d["reason"],
+            }));
+        }
+    }
+    Ok(rows)
+}
+
+fn print_human(v: &Value, rows: &[Value]) {
+    eprintln!("\n== posemble demo: {} ==", v["ensemble_label"].as_str().unwrap_or(""));
+    eprintln!("{:>5} {:>5} {:>4} | {:>26} | {:>20} | {:>16} | {:>14}", "scene", "image", "obj", "mean t (mm)", "std t (mm)", "std rotvec (°)", "err (°, mm)");
+    let f3 = |x: &Value, s: f64| -> String {
+        x.as_array().map_or("-".into(), |a| a.iter().map(|y| format!("{:.1}", y.as_f64().unwrap_or(f64::NAN) * s)).collect::<Vec<_>>().join(" "))
+    };
+    for r in rows {
+        let err = &r["error_vs_gt"];
+        eprintln!(
+            "{:>5} {:>5} {:>4} | {:>26} | {:>20} | {:>16} | {:>14}",
+            r["scene_id"].to_string(), r["im_id"].to_string(), r["obj_id"].to_string(),
+            f3(&r["mean_t_mm"], 1.0), f3(&r["std_t_mm"], 1.0), f3(&r["std_rotvec_rad"], 180.0 / std::f64::consts::PI),
+            if err.is_null() { "-".to_string() } else { format!("{:.2}, {:.1}", err["rot_deg"].as_f64().unwrap_or(f64::NAN), err["t_mm"].as_f64().unwrap_or(f64::NAN)) },
+        );
+    }
+    if let Some(b) = v.get("bop") {
+        eprintln!("BOP AR (ensemble mean): {}", b["ensemble_mean"]);
+        eprintln!("BOP AR (members, mean/std): {}", b["members_mean_std"]);
+    }
+    if let Some(c) = v.get("calibration") {
+        for d in c.as_array().into_iter().flatten() {
+            eprintln!("UCS {} ({} instances): {}", d["domain"].as_str().unwrap_or(""), d["instances"], d["ucs_pooled"]);
+        }
+    }
+    eprintln!("plots: {}", v["calibration_files"]["plots"]);
+    eprintln!("debug view: {}", v["debug_png"]);
+}
+
+/// `posemble demo`: synthesise, infer, evaluate, draw.
+pub fn demo(a: &DemoArgs) -> Result<Value> {
+    let models = a.models.clone().unwrap_or_else(crate::default_models);
+    let dataset = a.out.join("dataset");
+    let synth_cfg = posemble::synth::SynthConfig { scenes: 1, images_per_scene: a.images, seed: a.engine.seed, ..Default::default() };
+    let written = crate::synth(&models, &dataset, &synth_cfg)?;
+    let mut engine = a.engine.clone();
+    engine.simulated = engine.weights.is_empty();
+    engine.quick = true;
+    let infer_args = InferArgs {
+        dataset: dataset.clone(),
+        test_split: "test".into(),
+        detections: None,
+        gt_crops: true,
+        models: None,
+        max_images: None,
+        depth: false,
+        no_eval: false,
+        no_vsd: a.no_vsd,
+        out: a.out.join("run"),
+        engine: engine.clone(),
+    };
+    let run = infer_run(&infer_args, true)?;
+    let mut v = run.value;
+    let label = if engine.simulated {
+        format!(
+            "SIMULATED ensemble of {} members (no trained weights in the repository: each member's query image is \
+             faked from the GT pose with its own random keys + noise σ = {}, {} % wrong correspondences)",
+            engine.members,
+            engine.sigma,
+            engine.outliers * 100.0
+        )
+    } else {
+        format!("trained networks ({} checkpoint paths)", engine.weights.len())
+    };
+    v["ensemble_label"] = json!(label);
+    v["dataset"] = written;
+    // Debug view of detection 0 with the dataset-level reliability curves.
+    let ctx = GpuContext::shared()?;
+    let mset = ModelSet::load(dataset.join("models"))?;
+    let mut eng = engine.build(ctx, &mset)?;
+    eng.config.keep_debug = true;
+    let ds = BopDataset::open(&dataset, "test")?;
+    let (scene_id, im_id, det, _) = debug_detection(&eng, &ds, &DetectionSource::GtCrops, 0)?;
+    let png = a.out.join("debug_view.png");
+    let curves = curves_from_report(&run.calibration);
+    let png = write_debug_view(&eng, scene_id, im_id, 0, &det, curves, "reliability: whole demo dataset, pooled per representation", &png, (1280, 900));
+    v["debug_png"] = match png {
+        Ok(p) => json!(p),
+        Err(e) => json!(format!("not written: {e:#}")),
+    };
+    let rows = detection_table(&dataset, &run.summary, &dataset.join("models"))?;
+    print_human(&v, &rows);
+    v["detections"] = json!(rows);
+    Ok(v)
+}

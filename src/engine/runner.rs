@@ -1,0 +1,393 @@
+//! The dataset runner: streams a BOP split through an [`Engine`], image by image, and writes what other tools read
+//! — one BOP19 CSV per member and one for the ensemble mean, and a JSON-lines file with every detection's member
+//! poses, mean and standard deviations. Resumable: each finished image is appended (and flushed) to
+//! `OUT/images.jsonl`; a rerun with the same configuration skips the images already there, and a different
+//! configuration in the same folder is refused.
+
+use super::{frame_id, Detection, Engine, ImageResult, MemberSource, StageTimings};
+use crate::ensemble::Representation;
+use crate::io::bop::BopDataset;
+use crate::io::detections::read_detections;
+use crate::io::results_csv::{write_results_csv, PoseResult};
+use crate::{Error, Pose, Result};
+use serde_json::{json, Value};
+use std::collections::{BTreeMap, BTreeSet};
+use std::io::{BufRead, Write};
+use std::path::{Path, PathBuf};
+
+/// Where the detections come from.
+#[derive(Clone, Debug, PartialEq)]
+pub enum DetectionSource {
+    /// One detection per GT instance the targets ask for, boxed by its visible box (`bbox_visib`), score 1.
+    GtCrops,
+    /// A BOP default-detections file (JSON or gzip); each is matched to the GT instance of its object with the
+    /// highest box IoU (needed by the simulated source, and recorded for the reports).
+    File(PathBuf),
+}
+
+/// What to run.
+#[derive(Clone, Debug)]
+pub struct RunConfig {
+    /// Dataset root.
+    pub dataset: PathBuf,
+    /// Split folder name ("test").
+    pub split: String,
+    /// Detections.
+    pub detections: DetectionSource,
+    /// Output folder.
+    pub out: PathBuf,
+    /// Stop after this many images (all when None).
+    pub max_images: Option<usize>,
+    /// Pass the depth image to the engine when the dataset has one.
+    pub use_depth: bool,
+    /// A description of the engine's settings; a rerun in the same folder must match it.
+    pub fingerprint: Value,
+}
+
+/// What a run wrote.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct RunSummary {
+    /// Images in the run (after `max_images`).
+    pub images: usize,
+    /// Images taken over from an earlier, interrupted run.
+    pub images_resumed: usize,
+    /// Detections run (all images).
+    pub detections: usize,
+    /// Detections with an ensemble mean.
+    pub detections_with_mean: usize,
+    /// One CSV per member.
+    pub member_csvs: Vec<PathBuf>,
+    /// The ensemble-mean CSV.
+    pub ensemble_csv: PathBuf,
+    /// Per-detection results (JSON lines, one image per line).
+    pub images_jsonl: PathBuf,
+    /// Summed stage timings of the images run now (not the resumed ones).
+    pub timings: StageTimings,
+    /// Images run now.
+    pub images_run_now: usize,
+}
+
+fn pose_json(p: &Pose) -> Value {
+    json!({ "R": p.r_row_major(), "t": [p.t_mm.x, p.t_mm.y, p.t_mm.z] })
+}
+
+fn pose_from_json(v: &Value, path: &Path, field: &str) -> Result<Pose> {
+    let nums = |k: &str, n: usize| -> Result<Vec<f64>> {
+        let a = v.get(k).and_then(Value::as_array).ok_or_else(|| Error::parse(path, format!("{field}.{k}"), "missing"))?;
+        let x: Vec<f64> = a.iter().filter_map(Value::as_f64).collect();
+        if x.len() != n {
+            return Err(Error::parse(path, format!("{field}.{k}"), format!("expected {n} numbers")));
+        }
+        Ok(x)
+    };
+    Pose::from_bop(&nums("R", 9)?, &nums("t", 3)?).map_err(|e| Error::parse(path, field, e.to_string()))
+}
+
+/// One image's result as a JSON line (what the CSVs and reports are made from).
+pub fn image_json(scene_id: u32, im_id: u32, r: &ImageResult, gt_ids: &[Option<usize>], members: usize) -> Value {
+    let dets: Vec<Value> = r
+        .detections
+        .iter()
+        .zip(gt_ids)
+        .map(|(d, gt_id)| {
+            let members_v: Vec<Value> = d
+                .members
+                .iter()
+                .map(|e| {
+                    let fin = e.refined.or(e.pose);
+                    json!({
+                        "member": e.member,
+                        "pose": fin.as_ref().map(pose_json),
+                        "score": if e.score.is_finite() { json!(e.score) } else { Value::Null },
+                        "refined": e.refined.is_some(),
+                        "counts": e.counts,
+                        "reason": e.reason,
+                        "refine_note": e.refine_note,
+                    })
+                })
+                .collect();
+            let ens = d.ensemble.as_ref().map(|s| {
+                let mut std = serde_json::Map::new();
+                let mut mean = serde_json::Map::new();
+                for rep in Representation::ALL {
+                    std.insert(rep.name().into(), json!(s.std.get(rep)));
+                    mean.insert(rep.name().into(), json!(s.mean.get(rep)));
+                }
+                json!({
+                    "mean_pose": pose_json(&s.mean_pose),
+                    "reference_member": s.aligned.reference,
+                    "mean": mean,
+                    "std": std,
+                })
+            });
+            json!({
+                "obj_id": d.detection.obj_id,
+                "bbox": d.detection.bbox_xywh_px,
+                "det_score": d.detection.score,
+                "gt_id": gt_id,
+                "score": if d.score().is_finite() { json!(d.score()) } else { Value::Null },
+                "members": members_v,
+                "ensemble": ens,
+                "reason": d.reason,
+            })
+        })
+        .collect();
+    json!({
+        "scene_id": scene_id,
+        "im_id": im_id,
+        "members": members,
+        "time_s": r.timings.total_s,
+        "timings": r.timings,
+        "detections": dets,
+    })
+}
+
+fn iou(a: [f64; 4], b: [f64; 4]) -> f64 {
+    let (ax2, ay2, bx2, by2) = (a[0] + a[2], a[1] + a[3], b[0] + b[2], b[1] + b[3]);
+    let iw = (ax2.min(bx2) - a[0].max(b[0])).max(0.0);
+    let ih = (ay2.min(by2) - a[1].max(b[1])).max(0.0);
+    let inter = iw * ih;
+    let union = a[2] * a[3] + b[2] * b[3] - inter;
+    if union > 0.0 {
+        inter / union
+    } else {
+        0.0
+    }
+}
+
+/// The images of the run: those the targets name (or every image), sorted.
+pub fn run_images(ds: &BopDataset) -> Result<Vec<(u32, u32)>> {
+    let mut set = BTreeSet::new();
+    match &ds.targets {
+        Some(t) => set.extend(t.iter().map(|t| (t.scene_id, t.im_id))),
+        None => {
+            for &s in &ds.scene_ids {
+                set.extend(ds.scene(s)?.image_ids().into_iter().map(|i| (s, i)));
+            }
+        }
+    }
+    Ok(set.into_iter().collect())
+}
+
+/// One image's detections with their GT instance ids (when matched).
+pub fn image_detections(
+    ds: &BopDataset,
+    scene: &crate::io::bop::Scene,
+    im_id: u32,
+    source: &DetectionSource,
+    file_dets: &BTreeMap<(u32, u32), Vec<crate::io::detections::Detection>>,
+) -> Result<(Vec<Detection>, Vec<Option<usize>>)> {
+    let gt = scene.gt.as_ref().and_then(|g| g.get(&im_id));
+    let info = scene.gt_info.as_ref().and_then(|g| g.get(&im_id));
+    let mut dets = Vec::new();
+    let mut ids = Vec::new();
+    match source {
+        DetectionSource::GtCrops => {
+            let (Some(gt), Some(info)) = (gt, info) else {
+                return Err(Error::invalid(
+                    format!("scene {} image {im_id}", scene.scene_id),
+                    "--gt-crops needs scene_gt.json and scene_gt_info.json",
+                ));
+            };
+            let wanted: BTreeSet<u32> = ds.targets_for_image(scene.scene_id, im_id).iter().map(|t| t.obj_id).collect();
+            for (gt_id, (g, i)) in gt.iter().zip(info).enumerate() {
+                if !(wanted.is_empty() || wanted.contains(&g.obj_id)) || i.bbox_visib[2] <= 0 || i.bbox_visib[3] <= 0 {
+                    continue;
+                }
+                let b = i.bbox_visib.map(|x| x as f64);
+                dets.push(Detection { obj_id: g.obj_id, bbox_xywh_px: b, score: 1.0, gt_pose: Some(g.pose) });
+                ids.push(Some(gt_id));
+            }
+        }
+        DetectionSource::File(_) => {
+            for d in file_dets.get(&(scene.scene_id, im_id)).into_iter().flatten() {
+                let mut best: Option<(usize, f64)> = None;
+                if let (Some(gt), Some(info)) = (gt, info) {
+                    for (gt_id, (g, i)) in gt.iter().zip(info).enumerate() {
+                        if g.obj_id != d.obj_id {
+                            continue;
+                        }
+                        let o = iou(d.bbox_px, i.bbox_visib.map(|x| x as f64)).max(iou(d.bbox_px, i.bbox_obj.map(|x| x as f64)));
+                        if o > 0.0 && best.is_none_or(|b| o > b.1) {
+                            best = Some((gt_id, o));
+                        }
+                    }
+                }
+                let gt_pose = best.and_then(|(g, _)| gt.map(|l| l[g].pose));
+                dets.push(Detection { obj_id: d.obj_id, bbox_xywh_px: d.bbox_px, score: d.score, gt_pose });
+                ids.push(best.map(|b| b.0));
+            }
+        }
+    }
+    Ok((dets, ids))
+}
+
+/// Reads the finished images of an earlier run (a truncated last line from an interruption is dropped).
+fn read_done(path: &Path) -> Result<Vec<Value>> {
+    if !path.is_file() {
+        return Ok(Vec::new());
+    }
+    let f = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    let mut out = Vec::new();
+    for line in std::io::BufReader::new(f).lines() {
+        let line = line.map_err(|e| Error::io(path, e))?;
+        if line.trim().is_empty() {
+            continue;
+        }
+        match serde_json::from_str::<Value>(&line) {
+            Ok(v) => out.push(v),
+            Err(_) => break,
+        }
+    }
+    Ok(out)
+}
+
+/// Runs the engine over the dataset. `progress(images_done, images_total, detections_done)` after each image.
+pub fn run_dataset(engine: &Engine, cfg: &RunConfig, mut progress: impl FnMut(usize, usize, usize)) -> Result<RunSummary> {
+    let ds = BopDataset::open(&cfg.dataset, &cfg.split)?;
+    let mut images = run_images(&ds)?;
+    if let Some(n) = cfg.max_images {
+        images.truncate(n);
+    }
+    std::fs::create_dir_all(&cfg.out).map_err(|e| Error::io(&cfg.out, e))?;
+    let run_json = cfg.out.join("run.json");
+    let jsonl = cfg.out.join("images.jsonl");
+    let fingerprint = json!({
+        "dataset": cfg.dataset, "split": cfg.split, "detections": format!("{:?}", cfg.detections),
+        "use_depth": cfg.use_depth, "engine": cfg.fingerprint,
+    });
+    if run_json.is_file() {
+        let old: Value = serde_json::from_str(&std::fs::read_to_string(&run_json).map_err(|e| Error::io(&run_json, e))?)
+            .map_err(|e| Error::parse(&run_json, "json", e.to_string()))?;
+        if old != fingerprint {
+            return Err(Error::invalid(
+                run_json.display().to_string(),
+                "this folder holds a run with a different configuration: pass another --out, or delete it to restart",
+            ));
+        }
+    } else {
+        let _ = std::fs::remove_file(&jsonl);
+        std::fs::write(&run_json, fingerprint.to_string()).map_err(|e| Error::io(&run_json, e))?;
+    }
+    let mut done = read_done(&jsonl)?;
+    // Rewrite the finished lines (drops a truncated tail), then append.
+    {
+        let mut f = std::fs::File::create(&jsonl).map_err(|e| Error::io(&jsonl, e))?;
+        for v in &done {
+            writeln!(f, "{v}").map_err(|e| Error::io(&jsonl, e))?;
+        }
+    }
+    let done_keys: BTreeSet<(u64, u64)> = done
+        .iter()
+        .filter_map(|v| Some((v.get("scene_id")?.as_u64()?, v.get("im_id")?.as_u64()?)))
+        .collect();
+    let images_resumed = images.iter().filter(|(s, i)| done_keys.contains(&(*s as u64, *i as u64))).count();
+    let file_dets: BTreeMap<(u32, u32), Vec<crate::io::detections::Detection>> = match &cfg.detections {
+        DetectionSource::File(p) => {
+            let mut m: BTreeMap<(u32, u32), Vec<_>> = BTreeMap::new();
+            for d in read_detections(p)? {
+                m.entry((d.scene_id, d.im_id)).or_default().push(d);
+            }
+            m
+        }
+        DetectionSource::GtCrops => BTreeMap::new(),
+    };
+    let mut out = std::fs::OpenOptions::new().append(true).open(&jsonl).map_err(|e| Error::io(&jsonl, e))?;
+    let mut timings = StageTimings::default();
+    let mut scenes: BTreeMap<u32, crate::io::bop::Scene> = BTreeMap::new();
+    let mut n_done = images_resumed;
+    let mut dets_done: usize = done
+        .iter()
+        .filter(|v| {
+            let k = (v["scene_id"].as_u64().unwrap_or(0), v["im_id"].as_u64().unwrap_or(0));
+            images.iter().any(|&(s, i)| (s as u64, i as u64) == k)
+        })
+        .map(|v| v["detections"].as_array().map_or(0, Vec::len))
+        .sum();
+    progress(n_done, images.len(), dets_done);
+    let mut run_now = 0;
+    for &(scene_id, im_id) in &images {
+        if done_keys.contains(&(scene_id as u64, im_id as u64)) {
+            continue;
+        }
+        if let std::collections::btree_map::Entry::Vacant(e) = scenes.entry(scene_id) {
+            e.insert(ds.scene(scene_id)?);
+        }
+        let scene = &scenes[&scene_id];
+        let cam = scene.camera(im_id)?;
+        let rgb = scene.read_rgb(im_id)?;
+        let depth = if cfg.use_depth && crate::io::bop::depth_path(&scene.dir, im_id).is_file() {
+            Some(scene.read_depth_mm(im_id)?)
+        } else {
+            None
+        };
+        let (dets, gt_ids) = image_detections(&ds, scene, im_id, &cfg.detections, &file_dets)?;
+        let r = engine.estimate_frame(frame_id(scene_id, im_id), &rgb, &cam.k, &dets, depth.as_ref())?;
+        timings.accumulate(&r.timings);
+        let line = image_json(scene_id, im_id, &r, &gt_ids, engine.members());
+        writeln!(out, "{line}").map_err(|e| Error::io(&jsonl, e))?;
+        out.flush().map_err(|e| Error::io(&jsonl, e))?;
+        done.push(line);
+        n_done += 1;
+        run_now += 1;
+        dets_done += dets.len();
+        progress(n_done, images.len(), dets_done);
+    }
+    let wanted: BTreeSet<(u64, u64)> = images.iter().map(|&(s, i)| (s as u64, i as u64)).collect();
+    let done: Vec<&Value> = done
+        .iter()
+        .filter(|v| wanted.contains(&(v["scene_id"].as_u64().unwrap_or(0), v["im_id"].as_u64().unwrap_or(0))))
+        .collect();
+    let (member_csvs, ensemble_csv, n_dets, n_mean) = write_csvs(&cfg.out, &jsonl, &done, engine.members())?;
+    let _ = matches!(engine.source(), MemberSource::Simulated(_));
+    Ok(RunSummary {
+        images: images.len(),
+        images_resumed,
+        detections: n_dets,
+        detections_with_mean: n_mean,
+        member_csvs,
+        ensemble_csv,
+        images_jsonl: jsonl,
+        timings,
+        images_run_now: run_now,
+    })
+}
+
+/// Writes OUT/members/member_NN.csv and OUT/ensemble_mean.csv from the JSON lines.
+fn write_csvs(out: &Path, src: &Path, done: &[&Value], members: usize) -> Result<(Vec<PathBuf>, PathBuf, usize, usize)> {
+    let mut per_member: Vec<Vec<PoseResult>> = vec![Vec::new(); members];
+    let mut mean = Vec::new();
+    let (mut n_dets, mut n_mean) = (0, 0);
+    for v in done {
+        let (scene_id, im_id) = (v["scene_id"].as_u64().unwrap_or(0) as u32, v["im_id"].as_u64().unwrap_or(0) as u32);
+        let time_s = v["time_s"].as_f64().unwrap_or(-1.0);
+        for d in v["detections"].as_array().into_iter().flatten() {
+            n_dets += 1;
+            let obj_id = d["obj_id"].as_u64().unwrap_or(0) as u32;
+            for m in d["members"].as_array().into_iter().flatten() {
+                let (Some(mi), Some(score)) = (m["member"].as_u64(), m["score"].as_f64()) else { continue };
+                if m["pose"].is_null() || mi as usize >= members {
+                    continue;
+                }
+                let pose = pose_from_json(&m["pose"], src, "members[].pose")?;
+                per_member[mi as usize].push(PoseResult { scene_id, im_id, obj_id, score, pose, time_s });
+            }
+            if let (Some(e), Some(score)) = (d["ensemble"].as_object(), d["score"].as_f64()) {
+                let pose = pose_from_json(&e["mean_pose"], src, "ensemble.mean_pose")?;
+                mean.push(PoseResult { scene_id, im_id, obj_id, score, pose, time_s });
+                n_mean += 1;
+            }
+        }
+    }
+    let dir = out.join("members");
+    std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
+    let mut paths = Vec::new();
+    for (m, rows) in per_member.iter().enumerate() {
+        let p = dir.join(format!("member_{m:02}.csv"));
+        write_results_csv(&p, rows)?;
+        paths.push(p);
+    }
+    let e = out.join("ensemble_mean.csv");
+    write_results_csv(&e, &mean)?;
+    Ok((paths, e, n_dets, n_mean))
+}
