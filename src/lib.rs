@@ -27,6 +27,7 @@
 //! ```
 #![deny(missing_docs)]
 
+pub mod bench;
 pub mod bop;
 pub mod calibration;
 pub mod correspondence;

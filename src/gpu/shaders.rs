@@ -16,6 +16,7 @@ pub const ALL: &[(&str, &str)] = &[
     ("correspondence/batch.wgsl", CORRESPONDENCE_BATCH),
     ("correspondence/logz.wgsl", CORRESPONDENCE_LOGZ),
     ("correspondence/sample.wgsl", CORRESPONDENCE_SAMPLE),
+    ("bench/peak.wgsl", BENCH_PEAK),
 ];
 
 /// Fills a u32 range with one value (clearing, poisoning).
@@ -44,6 +45,9 @@ pub const CORRESPONDENCE_BATCH: &str = include_str!("../../shaders/correspondenc
 pub const CORRESPONDENCE_LOGZ: &str = include_str!("../../shaders/correspondence/logz.wgsl");
 /// Sampling of (cell, surface sample) correspondences.
 pub const CORRESPONDENCE_SAMPLE: &str = include_str!("../../shaders/correspondence/sample.wgsl");
+
+/// Device peaks (FMA chain, copy) for the benchmark's floors.
+pub const BENCH_PEAK: &str = include_str!("../../shaders/bench/peak.wgsl");
 
 /// The full source of a kernel: the files named on its first `// requires: a.wgsl, b.wgsl` line (paths relative to
 /// shaders/, looked up in [`ALL`]) prepended in order, then the kernel itself. WGSL has no include; this is it.

@@ -1,14 +1,74 @@
-//! `posemble bench`: placeholder replaced below.
+//! `posemble bench`: the stage-by-stage harness of `posemble::bench`, printed as a table, written as JSON.
+
 use anyhow::Result;
-use serde_json::Value;
+use posemble::bench::{run_bench, BenchConfig};
+use posemble::gpu::GpuContext;
+use posemble::io::models::ModelSet;
+use posemble::Error;
+use serde_json::{json, Value};
+use std::path::PathBuf;
 
 #[derive(clap::Args, Clone, Debug)]
 pub struct BenchArgs {
-    /// Small sizes (what CI runs so the harness cannot rot).
+    /// Small sizes, N ∈ {1, 2} (what CI runs so the harness cannot rot).
     #[arg(long)]
     pub quick: bool,
+    /// Member counts, comma-separated (default 1,5,10; quick 1,2).
+    #[arg(long, value_delimiter = ',')]
+    pub members: Vec<usize>,
+    /// Pipeline crop side, px (default 224; quick 64).
+    #[arg(long)]
+    pub res: Option<u32>,
+    /// Surface samples m (default 50 000; quick 2 000).
+    #[arg(long)]
+    pub samples: Option<usize>,
+    /// Hypotheses per member (default 10 000; quick 256).
+    #[arg(long)]
+    pub hypotheses: Option<usize>,
+    /// Network crop side, px (default 64; quick 32).
+    #[arg(long)]
+    pub nets_res: Option<usize>,
+    /// Skip the network stage.
+    #[arg(long)]
+    pub no_nets: bool,
+    /// A models folder (its first object is benchmarked; default: the shipped LM-O object 5).
+    #[arg(long)]
+    pub models: Option<PathBuf>,
+    /// JSON report.
+    #[arg(long, default_value = "out/bench.json")]
+    pub out: PathBuf,
 }
 
-pub fn bench(_a: &BenchArgs) -> Result<Value> {
-    anyhow::bail!("not yet")
+pub fn bench(a: &BenchArgs) -> Result<Value> {
+    let mut cfg = if a.quick { BenchConfig::quick() } else { BenchConfig::full() };
+    if !a.members.is_empty() {
+        cfg.members = a.members.clone();
+    }
+    if let Some(r) = a.res {
+        cfg.res_px = r;
+    }
+    if let Some(m) = a.samples {
+        cfg.surface_samples = m;
+    }
+    if let Some(h) = a.hypotheses {
+        cfg.n_hyp = h;
+    }
+    if let Some(r) = a.nets_res {
+        if r == 0 || r % 32 != 0 {
+            anyhow::bail!("--nets-res must be a positive multiple of 32, got {r}");
+        }
+        cfg.nets_res_px = r;
+    }
+    cfg.nets = !a.no_nets;
+    let models_dir = a.models.clone().unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/models/lmo"));
+    let models = ModelSet::load(&models_dir)?;
+    let ctx = GpuContext::shared()?;
+    let t0 = std::time::Instant::now();
+    let report = run_bench(ctx, &models, &cfg, |s| eprintln!("bench: {s} ({:.0} s)", t0.elapsed().as_secs_f64()))?;
+    eprint!("{}", report.table());
+    if let Some(dir) = a.out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    }
+    std::fs::write(&a.out, serde_json::to_string_pretty(&report)?).map_err(|e| Error::io(&a.out, e))?;
+    Ok(json!({ "json": a.out, "seconds": t0.elapsed().as_secs_f64(), "table": report.table(), "report": report }))
 }

@@ -1,0 +1,322 @@
+//! The benchmark harness behind `posemble bench`: measures the device's peaks (FMA throughput and copy
+//! bandwidth, shaders/bench/peak.wgsl), then each pipeline stage for N members — networks, correspondence (log Z),
+//! sampling, P3P, scoring, refinement, ensemble statistics, the whole pipeline per detection — and sets every
+//! measured time against its floor: max(FLOPs / peak FLOP/s, bytes / peak B/s), FLOPs and bytes counted from the
+//! stage's sizes (formulas in [`floors`]).
+
+use crate::engine::{Detection, Engine, EngineConfig, MemberSource, SimulatedEnsemble};
+use crate::gpu::pipeline::Binding;
+use crate::gpu::split::workgroup_grid;
+use crate::gpu::{GpuBuffer, GpuContext};
+use crate::io::models::ModelSet;
+use crate::render::{RenderItem, RenderOptions, Renderer};
+use crate::{Error, Intrinsics, Pose, Result};
+use nalgebra::Vector3;
+use std::time::Instant;
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct PeakParams {
+    len: u32,
+    iters: u32,
+    _pad: [u32; 2],
+}
+
+/// FLOP per thread and round of `fma_chain` (two vec4 fmas).
+pub const FLOP_PER_ROUND: u64 = 16;
+
+fn peak_kernel(ctx: &GpuContext, entry: &'static str) -> std::sync::Arc<crate::gpu::pipeline::Kernel> {
+    let name = if entry == "copy" { "bench/peak copy" } else { "bench/peak fma" };
+    ctx.pipelines.kernel(
+        &ctx.device,
+        name,
+        crate::gpu::shaders::BENCH_PEAK,
+        entry,
+        &[Binding::StorageRead, Binding::StorageReadWrite, Binding::Uniform],
+    )
+}
+
+/// Runs `fma_chain` (`iters` rounds) or `copy` (`iters` ignored) over `src` into `dst`; waits for the queue.
+pub fn peak_gpu(ctx: &GpuContext, src: &GpuBuffer<[f32; 4]>, dst: &GpuBuffer<[f32; 4]>, iters: u32, copy: bool) -> Result<()> {
+    if src.len() != dst.len() || src.is_empty() {
+        return Err(Error::shape("peak buffers", &[src.len()], &[dst.len()]));
+    }
+    let groups = (src.len() as u32).div_ceil(64);
+    let grid = workgroup_grid(groups, &ctx.work_limits);
+    let k = peak_kernel(ctx, if copy { "copy" } else { "fma_chain" });
+    let p = PeakParams { len: src.len() as u32, iters, _pad: [0; 2] };
+    crate::gpu::launch::dispatch(ctx, &k, "bench peak", &[&src.buffer, &dst.buffer], bytemuck::bytes_of(&p), grid)?;
+    ctx.wait()
+}
+
+/// The CPU twin of `fma_chain` (f32 `mul_add`, as WGSL's fma).
+pub fn fma_chain_cpu(src: &[[f32; 4]], iters: u32) -> Vec<[f32; 4]> {
+    let m = [0.999f32, 0.998, 0.997, 0.996];
+    let c = [0.001f32, 0.002, 0.003, 0.004];
+    src.iter()
+        .map(|s| {
+            let mut a = *s;
+            let mut b = [s[3], s[2], s[1], s[0]];
+            for _ in 0..iters {
+                for j in 0..4 {
+                    a[j] = a[j].mul_add(m[j], c[j]);
+                    b[j] = b[j].mul_add(m[j], c[j]);
+                }
+            }
+            [a[0] + b[0], a[1] + b[1], a[2] + b[2], a[3] + b[3]]
+        })
+        .collect()
+}
+
+/// Measured device peaks.
+#[derive(Clone, Copy, Debug, serde::Serialize)]
+pub struct Peaks {
+    /// f32 FMA throughput, GFLOP/s.
+    pub gflops: f64,
+    /// Copy bandwidth (read + write), GB/s.
+    pub gbytes_per_s: f64,
+}
+
+/// Best of three runs of each peak kernel over `n` vec4 elements.
+pub fn measure_peaks(ctx: &GpuContext, n: usize, iters: u32) -> Result<Peaks> {
+    let src = GpuBuffer::from_slice(ctx, "peak src", &vec![[0.5f32; 4]; n])?;
+    let dst = GpuBuffer::<[f32; 4]>::zeroed(ctx, "peak dst", n)?;
+    let best = |copy: bool| -> Result<f64> {
+        peak_gpu(ctx, &src, &dst, iters, copy)?;
+        let mut b = f64::INFINITY;
+        for _ in 0..3 {
+            let t = Instant::now();
+            peak_gpu(ctx, &src, &dst, iters, copy)?;
+            b = b.min(t.elapsed().as_secs_f64());
+        }
+        Ok(b)
+    };
+    let t_fma = best(false)?;
+    let t_copy = best(true)?;
+    Ok(Peaks {
+        gflops: (n as u64 * iters as u64 * FLOP_PER_ROUND) as f64 / t_fma / 1e9,
+        gbytes_per_s: (n * 32) as f64 / t_copy / 1e9,
+    })
+}
+
+/// Sizes of one benchmark run.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct BenchConfig {
+    /// Member counts.
+    pub members: Vec<usize>,
+    /// Crop side of the network forward, px.
+    pub nets_res_px: usize,
+    /// Crop side of the pipeline (correspondence grid = res/3), px.
+    pub res_px: u32,
+    /// Surface samples m.
+    pub surface_samples: usize,
+    /// Hypotheses per member.
+    pub n_hyp: usize,
+    /// Run the networks stage.
+    pub nets: bool,
+    /// Seed.
+    pub seed: u64,
+}
+
+impl BenchConfig {
+    /// The full sizes: SurfEmb's (224 px crops, m = 50 000, 10 000 hypotheses), networks at 64 px.
+    pub fn full() -> Self {
+        BenchConfig {
+            members: vec![1, 5, 10],
+            nets_res_px: 64,
+            res_px: 224,
+            surface_samples: 50_000,
+            n_hyp: 10_000,
+            nets: true,
+            seed: 0,
+        }
+    }
+
+    /// Small sizes that finish in about a minute on a CPU driver (what CI runs so the harness cannot rot).
+    pub fn quick() -> Self {
+        BenchConfig {
+            members: vec![1, 2],
+            nets_res_px: 32,
+            res_px: 64,
+            surface_samples: 2000,
+            n_hyp: 256,
+            nets: true,
+            seed: 0,
+        }
+    }
+}
+
+/// One line of the table.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct StageRow {
+    /// Stage name.
+    pub stage: String,
+    /// Members N.
+    pub members: usize,
+    /// Measured seconds (per detection for pipeline stages).
+    pub seconds: f64,
+    /// Work items per second in `unit`.
+    pub throughput: f64,
+    /// What `throughput` counts.
+    pub unit: String,
+    /// Counted FLOPs (0 when not counted).
+    pub flops: f64,
+    /// Counted bytes moved (0 when not counted).
+    pub bytes: f64,
+    /// max(FLOPs / peak, bytes / bandwidth), seconds (None for host stages).
+    pub floor_s: Option<f64>,
+    /// seconds / floor.
+    pub ratio_to_floor: Option<f64>,
+}
+
+/// The whole report.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct BenchReport {
+    /// Adapter name.
+    pub adapter: String,
+    /// Peaks measured first.
+    pub peaks: Peaks,
+    /// Sizes.
+    pub config: BenchConfig,
+    /// One row per stage and N.
+    pub rows: Vec<StageRow>,
+}
+
+/// FLOP and byte counts of each stage (the floors' numerators).
+pub mod floors {
+    /// log Z over n cells × m keys: one 12-D dot (24 FLOP) + exp/accumulate (~2) per pair; keys and queries read
+    /// once.
+    pub fn logz(cells: f64, m: f64) -> (f64, f64) {
+        (cells * m * 26.0, (m * 12.0 + cells * 14.0) * 4.0)
+    }
+    /// Sampling as implemented: each of the 4 draws of a hypothesis evaluates its cell's m weights (26 FLOP).
+    pub fn sample(n_hyp: f64, m: f64) -> (f64, f64) {
+        (n_hyp * 4.0 * m * 26.0, n_hyp * 4.0 * 8.0)
+    }
+    /// Lambda Twist + 4th-point check: ~1 000 FLOP per 4-point set (counted from the solver's operations, rounded);
+    /// 4 (cell, sample) pairs in, one 12-float pose out.
+    pub fn p3p(n_hyp: f64) -> (f64, f64) {
+        (n_hyp * 1000.0, n_hyp * (32.0 + 64.0))
+    }
+    /// Scoring: per hypothesis and surface sample a rigid transform (18), projection (6), normal test (6) and the
+    /// 12-D dot of the covered cell (24); points, normals and keys read once per batch.
+    pub fn score(n_hyp: f64, m: f64) -> (f64, f64) {
+        (n_hyp * m * 54.0, m * 18.0 * 4.0)
+    }
+}
+
+fn row(stage: &str, members: usize, seconds: f64, work: f64, unit: &str, fb: (f64, f64), peaks: &Peaks) -> StageRow {
+    let floor = if fb.0 > 0.0 || fb.1 > 0.0 {
+        Some((fb.0 / (peaks.gflops * 1e9)).max(fb.1 / (peaks.gbytes_per_s * 1e9)))
+    } else {
+        None
+    };
+    StageRow {
+        stage: stage.into(),
+        members,
+        seconds,
+        throughput: work / seconds.max(1e-12),
+        unit: unit.into(),
+        flops: fb.0,
+        bytes: fb.1,
+        floor_s: floor,
+        ratio_to_floor: floor.map(|f| seconds / f.max(1e-15)),
+    }
+}
+
+/// A fixed test image: the shipped LM-O object 5 rendered at 700 mm in a 640×480 LM-O camera.
+fn scene(ctx: &GpuContext, renderer: &Renderer, models: &ModelSet) -> Result<(image::RgbImage, Intrinsics, Detection)> {
+    let model = models.models.first().ok_or_else(|| Error::invalid("bench models", "no model"))?;
+    let mesh = crate::render::GpuMesh::new(ctx, &model.mesh, "bench")?;
+    let k = Intrinsics::new(572.4114, 573.57043, 325.2611, 242.04899)?;
+    let pose = Pose::new(crate::geometry::rotation::matrix_from_euler_xyz([2.2, -0.4, 0.9]), Vector3::new(8.0, -5.0, 700.0));
+    let out = renderer.render(ctx, &[RenderItem { mesh: &mesh, pose, instance_id: 1, albedo: [0.7; 3] }], &k, 640, 480, &RenderOptions::default())?;
+    let mask = out.visible_mask(1);
+    let b = crate::synth::scene::bbox_of(
+        mask.iter().enumerate().filter(|(_, &m)| m).map(|(i, _)| ((i % 640) as i64, (i / 640) as i64)),
+    );
+    let rgb = image::RgbImage::from_raw(640, 480, out.rgb.iter().flatten().copied().collect())
+        .ok_or_else(|| Error::invalid("bench image", "size"))?;
+    let det = Detection { obj_id: model.id, bbox_xywh_px: b.map(|x| x as f64), score: 1.0, gt_pose: Some(pose) };
+    Ok((rgb, k, det))
+}
+
+/// Runs the harness. `models` must hold at least one object (the first is used). `log` gets progress lines.
+pub fn run_bench(ctx: &GpuContext, models: &ModelSet, cfg: &BenchConfig, mut log: impl FnMut(&str)) -> Result<BenchReport> {
+    if cfg.members.is_empty() || cfg.members.contains(&0) {
+        return Err(Error::invalid("bench members", "need member counts ≥ 1"));
+    }
+    log("peaks");
+    let peaks = measure_peaks(ctx, 1 << 16, 256)?;
+    let renderer = Renderer::new(ctx)?;
+    let (rgb, k, det) = scene(ctx, &renderer, models)?;
+    let mut rows = Vec::new();
+    for &n in &cfg.members {
+        if cfg.nets {
+            log(&format!("nets N={n}"));
+            let weights: Vec<_> = (0..n).map(|m| crate::nets::init::init_member(cfg.seed, m as u32, 1)).collect();
+            let ens = crate::nets::Ensemble::new(ctx, &weights)?;
+            let r = cfg.nets_res_px;
+            let input = vec![0.1f32; 3 * r * r];
+            let crops = [crate::nets::Crop { object: 0, input: &input }];
+            ens.forward(ctx, &crops)?.read(ctx)?;
+            let t = Instant::now();
+            ens.forward(ctx, &crops)?.read(ctx)?;
+            let s = t.elapsed().as_secs_f64();
+            let flops = ens.flops_per_crop(r) as f64 * n as f64;
+            let bytes: f64 = ens.memory(ctx).weights_bytes_per_member.iter().sum::<u64>() as f64;
+            rows.push(row(&format!("nets forward {r}²"), n, s, flops / 1e9, "GFLOP/s", (flops, bytes), &peaks));
+        }
+        log(&format!("pipeline N={n}"));
+        let mut ec = EngineConfig::default();
+        ec.crop.res_px = cfg.res_px;
+        ec.surface_samples = cfg.surface_samples;
+        ec.estimator.n_hyp = cfg.n_hyp;
+        ec.estimator.refine_logz_samples = cfg.surface_samples.min(4096);
+        ec.seed = cfg.seed;
+        let sim = SimulatedEnsemble { members: n, seed: cfg.seed, ..Default::default() };
+        let engine = Engine::new(ctx, models, MemberSource::Simulated(sim), ec)?;
+        engine.estimate(&rgb, &k, &[det], None)?;
+        let r = engine.estimate_frame(1, &rgb, &k, &[det], None)?;
+        let t = r.timings;
+        let grid = (cfg.res_px as f64 / ec.estimator.down_sample as f64).floor();
+        let (cells, m, h, nf) = (grid * grid, cfg.surface_samples as f64, cfg.n_hyp as f64, n as f64);
+        let scored: usize = r.detections[0].members.iter().map(|e| e.counts.scored).sum();
+        let fl = floors::logz(cells * nf, m);
+        rows.push(row("correspondence (log Z)", n, t.logz_s, cells * m * nf / 1e6, "M cell·samples/s", fl, &peaks));
+        let fs = floors::sample(h * nf, m);
+        rows.push(row("sampling", n, t.sample_s, h * nf / 1e3, "k sets/s", fs, &peaks));
+        rows.push(row("P3P + pruning", n, t.p3p_s, h * nf / 1e6, "M solves/s", floors::p3p(h * nf), &peaks));
+        let fsc = floors::score(scored as f64, m);
+        rows.push(row("scoring", n, t.score_s, scored as f64 / 1e3, "k hypotheses/s", fsc, &peaks));
+        rows.push(row("refinement (host BFGS)", n, t.refine_s, nf, "members/s", (0.0, 0.0), &peaks));
+        rows.push(row("ensemble statistics", n, t.stats_s, 1.0, "detections/s", (0.0, 0.0), &peaks));
+        let all = (fl.0 + fs.0 + floors::p3p(h * nf).0 + fsc.0, fl.1 + fs.1 + floors::p3p(h * nf).1 + fsc.1);
+        rows.push(row("whole pipeline (per detection)", n, t.total_s, 1.0, "detections/s", all, &peaks));
+    }
+    Ok(BenchReport { adapter: ctx.info.name.clone(), peaks, config: cfg.clone(), rows })
+}
+
+impl BenchReport {
+    /// The table as fixed-width text.
+    pub fn table(&self) -> String {
+        let mut s = format!(
+            "adapter: {}\npeaks: {:.2} GFLOP/s (fma), {:.2} GB/s (copy)\n{:<32} {:>3} {:>11} {:>14} {:<18} {:>11} {:>9}\n",
+            self.adapter, self.peaks.gflops, self.peaks.gbytes_per_s, "stage", "N", "time (ms)", "throughput", "unit",
+            "floor (ms)", "×floor"
+        );
+        for r in &self.rows {
+            s += &format!(
+                "{:<32} {:>3} {:>11.2} {:>14.3} {:<18} {:>11} {:>9}\n",
+                r.stage,
+                r.members,
+                r.seconds * 1e3,
+                r.throughput,
+                r.unit,
+                r.floor_s.map_or("-".into(), |f| format!("{:.3}", f * 1e3)),
+                r.ratio_to_floor.map_or("-".into(), |x| format!("{x:.1}")),
+            );
+        }
+        s
+    }
+}
