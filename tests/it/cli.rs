@@ -251,3 +251,27 @@ fn ucs_sim_prints_the_table_and_draws_the_plot() {
     assert!(v["at_sigma_true"]["expected_ucs_calibrated"].as_f64().unwrap() > 0.97);
     assert_eq!(image::open(&png).unwrap().to_rgb8().dimensions(), (900, 800));
 }
+
+#[test]
+fn demo_runs_the_simulated_ensemble_end_to_end_and_says_so() {
+    let dir = common::tmp_dir("cli_demo");
+    let out = dir.join("demo");
+    let o = out.to_str().expect("p");
+    let args = ["demo", "--images", "1", "--members", "2", "--hypotheses", "200", "--res", "64", "--samples", "1000"];
+    let all: Vec<&str> = args.iter().copied().chain(["--no-vsd", "--out", o]).collect();
+    let (code, stdout, err) = posemble(&all);
+    assert_eq!(code, 0, "{err}");
+    let v = json(&stdout);
+    assert!(v["ensemble_label"].as_str().expect("label").starts_with("SIMULATED"), "{}", v["ensemble_label"]);
+    assert!(err.contains("SIMULATED"), "the human summary names the simulation: {err}");
+    let ar = v["bop"]["ensemble_mean"]["AR_MSSD"].as_f64().expect("AR_MSSD");
+    assert!((0.0..=1.0).contains(&ar));
+    assert!(v["calibration"].as_array().expect("ucs").iter().any(|d| d["domain"] == "all"));
+    assert!(std::path::Path::new(v["debug_png"].as_str().expect("png")).is_file(), "{}", v["debug_png"]);
+    assert!(out.join("run/members/member_01.csv").is_file());
+    assert!(!v["detections"].as_array().expect("rows").is_empty());
+    // infer without an ensemble says what to pass.
+    let (code, _, err) = posemble(&["infer", "--dataset", &format!("{o}/dataset"), "--gt-crops", "--out", o]);
+    assert_eq!(code, 1);
+    assert!(err.contains("--simulated") && err.contains("--weights"), "{err}");
+}

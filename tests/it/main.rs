@@ -6,6 +6,7 @@ mod calibration;
 mod cli;
 mod common;
 mod debug_view;
+mod engine;
 mod ensemble;
 mod geometry;
 mod gpu;

@@ -1,0 +1,248 @@
+//! The Engine API and the dataset runner: the main job on a small synthetic dataset against its GT, resuming,
+//! determinism, bad input, the debug view of one detection, and the bench harness's peak kernel.
+
+use crate::common;
+use crate::gpu_shared::ctx;
+use posemble::engine::runner::{run_dataset, DetectionSource, RunConfig};
+use posemble::engine::{Detection, Engine, EngineConfig, MemberSource, SimulatedEnsemble};
+use posemble::ensemble::{align_to, ContinuousMode};
+use posemble::geometry::rotation::geodesic_angle_rad;
+use posemble::io::bop::BopDataset;
+use posemble::io::models::ModelSet;
+use posemble::synth::{synthesize, SynthConfig};
+use posemble::{Intrinsics, Pose};
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+/// A 1-image synthetic dataset from the shipped T-LESS-like parts, 320×240, written once.
+fn dataset() -> &'static PathBuf {
+    static D: OnceLock<PathBuf> = OnceLock::new();
+    D.get_or_init(|| {
+        let dir = common::tmp_dir("engine_dataset");
+        let models = ModelSet::load(common::asset("models/tless_like")).expect("models");
+        let mut cfg = SynthConfig { scenes: 1, images_per_scene: 1, seed: 11, ..Default::default() };
+        cfg.scene.objects_per_image = (3, 3);
+        let k = cfg.scene.k;
+        cfg.scene.k = Intrinsics::new(k.fx * 0.5, k.fy * 0.5, (k.cx + 0.5) * 0.5 - 0.5, (k.cy + 0.5) * 0.5 - 0.5).expect("K");
+        cfg.scene.width = 320;
+        cfg.scene.height = 240;
+        synthesize(ctx(), crate::gpu_shared::renderer(), &models, &cfg, &dir, |_, _| {}).expect("synth");
+        dir
+    })
+}
+
+fn small_config(seed: u64) -> EngineConfig {
+    let mut c = EngineConfig::quick();
+    c.crop.res_px = 72;
+    c.surface_samples = 1500;
+    c.estimator.n_hyp = 300;
+    c.estimator.refine_logz_samples = 512;
+    c.estimator.seed = seed;
+    c.seed = seed;
+    c
+}
+
+fn engine(members: usize, sigma: f64, outliers: f64, seed: u64) -> Engine<'static> {
+    let models = ModelSet::load(dataset().join("models")).expect("models");
+    let sim = SimulatedEnsemble { members, sigma, outlier_fraction: outliers, seed, ..Default::default() };
+    Engine::new(ctx(), &models, MemberSource::Simulated(sim), small_config(seed)).expect("engine")
+}
+
+fn run(e: &Engine, out: &Path, tag: &str) -> posemble::engine::runner::RunSummary {
+    let cfg = RunConfig {
+        dataset: dataset().clone(),
+        split: "test".into(),
+        detections: DetectionSource::GtCrops,
+        out: out.to_path_buf(),
+        max_images: None,
+        use_depth: false,
+        fingerprint: serde_json::json!({ "tag": tag }),
+    };
+    run_dataset(e, &cfg, |_, _, _| {}).expect("run")
+}
+
+/// (rotation error °, translation error mm, mean translation std mm) per detection with a mean, symmetry-aware.
+fn errors(e: &Engine) -> Vec<(f64, f64, f64, f64)> {
+    let ds = BopDataset::open(dataset(), "test").expect("ds");
+    let scene = ds.scene(1).expect("scene");
+    let (gt, info) = scene.gt_and_info().expect("gt");
+    let rgb = scene.read_rgb(1).expect("rgb");
+    let models = ModelSet::load(dataset().join("models")).expect("models");
+    let dets: Vec<Detection> = gt[&1]
+        .iter()
+        .zip(&info[&1])
+        .filter(|(_, i)| i.bbox_visib[2] > 0)
+        .map(|(g, i)| Detection {
+            obj_id: g.obj_id,
+            bbox_xywh_px: i.bbox_visib.map(|x| x as f64),
+            score: 1.0,
+            gt_pose: Some(g.pose),
+        })
+        .collect();
+    let visib: Vec<f64> = info[&1].iter().filter(|i| i.bbox_visib[2] > 0).map(|i| i.visib_fract).collect();
+    let r = e.estimate_frame(posemble::engine::frame_id(1, 1), &rgb, &scene.camera(1).expect("cam").k, &dets, None).expect("estimate");
+    r.detections
+        .iter()
+        .zip(visib)
+        .filter_map(|(d, v)| {
+            let s = d.ensemble.as_ref()?;
+            let syms = &models.get(d.detection.obj_id).expect("model").info.symmetries;
+            let gt = align_to(&d.detection.gt_pose.expect("gt"), &s.mean_pose, syms, ContinuousMode::Exact).expect("align");
+            let st = s.std.translation_mm;
+            Some((
+                geodesic_angle_rad(&s.mean_pose.r, &gt.r).to_degrees(),
+                (s.mean_pose.t_mm - gt.t_mm).norm(),
+                (st[0] + st[1] + st[2]) / 3.0,
+                v,
+            ))
+        })
+        .collect()
+}
+
+#[test]
+fn main_job_recovers_the_gt_at_low_noise_and_sigma_grows_with_noise() {
+    let low = errors(&engine(3, 0.05, 0.0, 5));
+    eprintln!("σ=0.05: {low:?}");
+    let visible: Vec<_> = low.iter().filter(|x| x.3 > 0.5).collect();
+    assert!(!visible.is_empty(), "no well-visible detection: {low:?}");
+    // Tolerance for well-visible objects (visib_fract > 0.5), 72-px crops, 300 hypotheses, refined: 5° and
+    // 10 mm (the parts are 38–76 mm across).
+    for (rot, t, _, v) in &visible {
+        assert!(*rot < 5.0 && *t < 10.0, "visib {v}: {rot}° {t} mm");
+    }
+    let high = errors(&engine(3, 1.5, 0.3, 5));
+    eprintln!("σ=1.5, 30 % wrong: {high:?}");
+    let mean_std = |v: &[(f64, f64, f64, f64)]| v.iter().map(|x| x.2).sum::<f64>() / v.len().max(1) as f64;
+    assert!(!high.is_empty());
+    assert!(mean_std(&high) > mean_std(&low), "std {} (σ=1.5) vs {} (σ=0.05)", mean_std(&high), mean_std(&low));
+}
+
+#[test]
+fn runner_writes_member_and_ensemble_csvs_and_resumes() {
+    let out = common::tmp_dir("engine_runner");
+    let e = engine(2, 0.1, 0.0, 9);
+    let first = run(&e, &out, "a");
+    assert_eq!((first.images, first.images_resumed, first.images_run_now), (1, 0, 1));
+    assert_eq!(first.member_csvs.len(), 2);
+    let rows = posemble::io::results_csv::read_results_csv(&first.ensemble_csv).expect("csv");
+    assert_eq!(rows.len(), first.detections_with_mean);
+    let csv1 = std::fs::read_to_string(&first.ensemble_csv).expect("read");
+    // An interrupted run: a truncated last line is dropped; finished images are kept, not rerun.
+    let jsonl = std::fs::read_to_string(&first.images_jsonl).expect("jsonl");
+    std::fs::write(&first.images_jsonl, format!("{jsonl}{{\"scene_id\": 1, \"im_")).expect("truncate");
+    let again = run(&e, &out, "a");
+    assert_eq!((again.images_resumed, again.images_run_now), (1, 0));
+    assert_eq!(std::fs::read_to_string(&again.ensemble_csv).expect("read"), csv1);
+    // Another configuration in the same folder is refused, naming run.json.
+    let cfg = RunConfig {
+        dataset: dataset().clone(),
+        split: "test".into(),
+        detections: DetectionSource::GtCrops,
+        out: out.clone(),
+        max_images: None,
+        use_depth: false,
+        fingerprint: serde_json::json!({ "tag": "b" }),
+    };
+    let err = run_dataset(&e, &cfg, |_, _, _| {}).expect_err("different config");
+    assert!(err.to_string().contains("run.json"), "{err}");
+}
+
+#[test]
+fn same_seed_same_poses_and_bad_detections_get_reasons() {
+    let ds = BopDataset::open(dataset(), "test").expect("ds");
+    let scene = ds.scene(1).expect("scene");
+    let (gt, info) = scene.gt_and_info().expect("gt");
+    let k = scene.camera(1).expect("cam").k;
+    let rgb = scene.read_rgb(1).expect("rgb");
+    let g = &gt[&1][0];
+    let good = Detection {
+        obj_id: g.obj_id,
+        bbox_xywh_px: info[&1][0].bbox_visib.map(|x| x as f64),
+        score: 1.0,
+        gt_pose: Some(g.pose),
+    };
+    let dets = [
+        good,
+        Detection { obj_id: 99, ..good },
+        Detection { bbox_xywh_px: [5000.0, 5000.0, 10.0, 10.0], ..good },
+        Detection { gt_pose: None, ..good },
+    ];
+    let e = engine(2, 0.1, 0.0, 3);
+    let a = e.estimate(&rgb, &k, &dets, None).expect("a");
+    let b = e.estimate(&rgb, &k, &dets, None).expect("b");
+    let poses = |r: &posemble::engine::ImageResult| -> Vec<Option<Pose>> { r.detections.iter().map(|d| d.pose()).collect() };
+    assert_eq!(poses(&a), poses(&b), "same seed, same poses");
+    assert!(a.detections[0].pose().is_some());
+    for (i, what) in [(1, "obj_id 99"), (2, "no crop"), (3, "true pose")] {
+        let r = a.detections[i].reason.as_deref().unwrap_or("");
+        assert!(r.contains(what), "detection {i}: {r}");
+        assert!(a.detections[i].pose().is_none());
+    }
+    let bad_k = Intrinsics { fx: f64::NAN, ..k };
+    assert!(e.estimate(&rgb, &bad_k, &dets, None).is_err());
+    let depth = posemble::io::bop::DepthImage::new(2, 2, vec![0.0; 4]).expect("depth");
+    let err = e.estimate(&rgb, &k, &dets, Some(&depth)).expect_err("depth size");
+    assert!(err.to_string().contains("depth"), "{err}");
+    let models = ModelSet::load(dataset().join("models")).expect("models");
+    let zero = SimulatedEnsemble { members: 0, ..Default::default() };
+    assert!(Engine::new(ctx(), &models, MemberSource::Simulated(zero), small_config(0)).is_err());
+}
+
+#[test]
+fn debug_view_of_one_detection_has_every_panel() {
+    let ds = BopDataset::open(dataset(), "test").expect("ds");
+    let scene = ds.scene(1).expect("scene");
+    let (gt, info) = scene.gt_and_info().expect("gt");
+    let g = &gt[&1][0];
+    let det = Detection {
+        obj_id: g.obj_id,
+        bbox_xywh_px: info[&1][0].bbox_visib.map(|x| x as f64),
+        score: 1.0,
+        gt_pose: Some(g.pose),
+    };
+    let mut e = engine(2, 0.1, 0.0, 4);
+    e.config.keep_debug = true;
+    let r = e.estimate(&scene.read_rgb(1).expect("rgb"), &scene.camera(1).expect("cam").k, &[det], None).expect("run");
+    let d = &r.detections[0];
+    let view = posemble::debug::detection_view(&e, "test".into(), d, Vec::new(), "no curves").expect("view");
+    let captions: Vec<&str> = view.panels.iter().map(|(c, _)| c.as_str()).collect();
+    assert_eq!(view.panels.len(), 5, "{captions:?}");
+    assert!(captions.iter().any(|c| c.starts_with("hypothesis scores")), "{captions:?}");
+    assert_eq!(view.std_table.len(), 5);
+    assert!(view.subtitle.contains("SIMULATED"));
+    // The heat map: every scored hypothesis lands somewhere; the best score is the maximum of the image.
+    let hyps = &d.debug.as_ref().expect("debug").hypotheses[0];
+    let crop = d.crop.expect("crop");
+    let (img, _, hi) = posemble::debug::detection::hypothesis_heatmap(hyps, &crop.k_crop, 72);
+    let max = img.iter().copied().filter(|v| v.is_finite()).fold(f32::NEG_INFINITY, f32::max);
+    let best = hyps.iter().map(|h| h.1).fold(f64::NEG_INFINITY, f64::max) as f32;
+    assert!(hi == best || max <= best, "max {max} best {best}");
+    #[cfg(feature = "debug-ui")]
+    {
+        let img = posemble::debug::render_view(ctx(), &view, 900, 600).expect("render");
+        assert_eq!((img.width, img.height), (900, 600));
+    }
+}
+
+#[test]
+fn peak_kernel_matches_its_cpu_twin() {
+    let mut rng = posemble::rng::CounterRng::new(common::seed("peak_kernel"), [0, 0, 0]);
+    let n = 64 * 37 + 5;
+    let src: Vec<[f32; 4]> = (0..n).map(|_| [0; 4].map(|_: i32| rng.next_f64() as f32 * 2.0 - 1.0)).collect();
+    let s = posemble::gpu::GpuBuffer::from_slice(ctx(), "peak src", &src).expect("src");
+    let d = posemble::gpu::GpuBuffer::<[f32; 4]>::filled(ctx(), "peak dst", n, [f32::NAN; 4]).expect("dst");
+    posemble::bench::peak_gpu(ctx(), &s, &d, 50, false).expect("fma");
+    let got = d.read(ctx()).expect("read");
+    let want = posemble::bench::fma_chain_cpu(&src, 50);
+    for (i, (g, w)) in got.iter().zip(&want).enumerate() {
+        for c in 0..4 {
+            // fma may or may not be fused on the device: 1e-5 absolute on values of order 1.
+            assert!((g[c] - w[c]).abs() <= 1e-5, "element {i}.{c}: {} vs {}", g[c], w[c]);
+        }
+    }
+    posemble::gpu::fill::fill_u32(ctx(), &d, 0x7fc0_0000).expect("poison");
+    posemble::bench::peak_gpu(ctx(), &s, &d, 0, true).expect("copy");
+    assert_eq!(d.read(ctx()).expect("read"), src);
+    let peaks = posemble::bench::measure_peaks(ctx(), 4096, 16).expect("peaks");
+    assert!(peaks.gflops > 0.0 && peaks.gbytes_per_s > 0.0);
+}
