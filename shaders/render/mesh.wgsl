@@ -89,3 +89,10 @@ fn fs_main(f: VsOut) -> FsOut {
     out.rgb = vec4<f32>(clamp(f.color * shade, vec3<f32>(0.0), vec3<f32>(1.0)), 1.0);
     return out;
 }
+
+// Depth-only batches (src/render/depth.rs): the same vertex stage, one R32Float target per pose (a layer of a
+// texture array), camera z in mm. The depth written is the same interpolant fs_main writes.
+@fragment
+fn fs_depth(f: VsOut) -> @location(0) f32 {
+    return f.p_cam.z;
+}

@@ -1,8 +1,11 @@
 //! The BOP19 evaluation runner (`eval_bop19_pose.py` in one pass; spec: bop.md §4.4–5): takes a BOP dataset folder
 //! (scene_camera/gt/gt_info, depth, models_eval or models, targets) and the estimates of a results CSV, and gives an
 //! [`EvalReport`]: AR, AR_VSD, AR_MSSD, AR_MSPD for the dataset and per object, the 120 recalls, and every
-//! evaluated estimate's errors w.r.t. each GT of its object. VSD renders run on the GPU (each estimate and each GT
-//! rendered once per image); everything else is CPU f64.
+//! evaluated estimate's errors w.r.t. each GT of its object. VSD renders run on the GPU: per image and object, the
+//! estimates and GTs that need one (not settled by the bounding-sphere shortcut) are rendered in one depth batch
+//! ([`crate::render::Renderer::render_depth_batch`]), each GT once per image; everything else is CPU f64. MSPD is
+//! normalised by the toolkit's per-dataset image width ([`super::toolkit_image_width_px`], from the dataset folder's
+//! name and the split type), or by the image's own width for datasets the table does not know.
 //!
 //! What is skipped, and counted in [`EvalCounts`]: estimates of (image, object) pairs that are not targets, and
 //! estimates beyond the `inst_count` best-scoring ones of a target (as the toolkit does). What is an error: a
@@ -13,7 +16,7 @@ use super::json::Json;
 use super::matching::{match_poses, top_n_by_score, valid_gts, EstimateErrs};
 use super::pose_error::{re_deg, te, ErrorModel};
 use super::score::{numpy_mean, recall, AverageRecalls};
-use super::vsd::{depth_to_distance_mm, render_distance_mm, vsd_from_distances, VsdParams};
+use super::vsd::{depth_to_distance_mm, render_distances_mm, vsd_from_distances, VsdParams};
 use super::{MSPD_THRESHOLDS_PX, MSSD_THRESHOLDS, VSD_THRESHOLDS};
 use crate::gpu::GpuContext;
 use crate::io::bop::{BopDataset, Domain, GtInfo};
@@ -344,10 +347,20 @@ type RecallLists = (Vec<[f64; 10]>, [f64; 10], [f64; 10]);
 struct TargetEval {
     obj_id: u32,
     valid: Vec<bool>,
-    width: u32,
+    /// The width MSPD is normalised by (640 / width), px.
+    mspd_width_px: u32,
     diameter_mm: f64,
     /// (score, errors per GT of this object).
     ests: Vec<(f64, Vec<GtErrors>)>,
+}
+
+/// The toolkit's MSPD width for this dataset ([`super::toolkit_image_width_px`]): the dataset is the root folder's
+/// name (as BOP lays datasets out: `…/lmo/test/…`), the split type what follows `_` in the split folder's name.
+fn dataset_image_width_px(ds: &BopDataset) -> Option<u32> {
+    let root = std::fs::canonicalize(&ds.root).unwrap_or_else(|_| ds.root.clone());
+    let name = root.file_name()?.to_str()?.to_string();
+    let split = ds.split_dir.file_name().and_then(|s| s.to_str()).unwrap_or("");
+    super::toolkit_image_width_px(&name, split.split_once('_').map(|(_, t)| t))
 }
 
 /// The width of an image of a scene (depth first, then rgb/gray), for MSPD's 640/width normalisation.
@@ -378,6 +391,7 @@ pub fn evaluate(
     let ds = BopDataset::open(root, &cfg.split)?;
     let targets_path = cfg.targets_path.clone().unwrap_or_else(|| ds.targets_path.clone());
     let targets = crate::io::bop::read_targets(&targets_path)?;
+    let table_width_px = dataset_image_width_px(&ds);
 
     // Targets by image, in (scene, image) order.
     let mut by_image: BTreeMap<(u32, u32), BTreeMap<u32, u32>> = BTreeMap::new();
@@ -496,34 +510,50 @@ pub fn evaluate(
             let scores: Vec<f64> = idx.iter().map(|&i| results[i].score).collect();
             let top = top_n_by_score(&scores, inst_count as usize);
             let gt_ids: Vec<usize> = (0..gts.len()).filter(|&g| gts[g].obj_id == obj_id).collect();
+            let top_poses: Vec<crate::Pose> = top.iter().map(|&e| results[idx[e]].pose).collect();
+            // VSD renders: the estimates whose bounding sphere's projection overlaps some GT's, and those GTs (once
+            // per image), in one batch; every other pair is settled by the shortcut (VSD = 1).
+            let overlap = |est: &crate::Pose, g: usize| {
+                super::pose_error::overlapping_sphere_projections(0.5 * em.diameter_mm, &est.t_mm, &gts[g].pose.t_mm)
+            };
+            let mut est_dist: Vec<Option<Vec<f64>>> = vec![None; top.len()];
+            if let Some((ctx, renderer)) = gpu {
+                let need_est: Vec<usize> =
+                    (0..top.len()).filter(|&e| gt_ids.iter().any(|&g| overlap(&top_poses[e], g))).collect();
+                let need_gt: Vec<usize> = gt_ids
+                    .iter()
+                    .copied()
+                    .filter(|&g| !gt_dist.contains_key(&g) && need_est.iter().any(|&e| overlap(&top_poses[e], g)))
+                    .collect();
+                if !need_est.is_empty() {
+                    let mesh = gpu_meshes.get(&obj_id).ok_or_else(|| Error::invalid("VSD", "no GPU mesh"))?;
+                    let poses: Vec<crate::Pose> =
+                        need_est.iter().map(|&e| top_poses[e]).chain(need_gt.iter().map(|&g| gts[g].pose)).collect();
+                    let mut maps = render_distances_mm(ctx, renderer, mesh, &poses, &cam.k, width, height)?.into_iter();
+                    for &e in &need_est {
+                        est_dist[e] = maps.next();
+                    }
+                    for &g in &need_gt {
+                        gt_dist.insert(g, maps.next().unwrap_or_default());
+                    }
+                }
+            }
             let mut ests = Vec::with_capacity(top.len());
-            for est_id in top {
+            for (j, &est_id) in top.iter().enumerate() {
                 let r = &results[idx[est_id]];
                 let est = r.pose;
-                let mut dist_est: Option<Vec<f64>> = None;
+                let dist_est = est_dist[j].take();
                 let mut errors = Vec::with_capacity(gt_ids.len());
                 for &g in &gt_ids {
                     let gt = gts[g].pose;
                     let vsd = match gpu {
                         None => None,
-                        Some((ctx, renderer)) => {
-                            let radius = 0.5 * em.diameter_mm;
-                            if !super::pose_error::overlapping_sphere_projections(radius, &est.t_mm, &gt.t_mm) {
-                                Some(vec![1.0; cfg.vsd.taus.len()])
-                            } else {
-                                let mesh =
-                                    gpu_meshes.get(&obj_id).ok_or_else(|| Error::invalid("VSD", "no GPU mesh"))?;
-                                if dist_est.is_none() {
-                                    dist_est =
-                                        Some(render_distance_mm(ctx, renderer, mesh, &est, &cam.k, width, height)?);
-                                }
-                                if let std::collections::btree_map::Entry::Vacant(e) = gt_dist.entry(g) {
-                                    e.insert(render_distance_mm(ctx, renderer, mesh, &gt, &cam.k, width, height)?);
-                                }
-                                let de = dist_est.as_deref().unwrap_or(&[]);
-                                let dg = gt_dist.get(&g).map(|v| v.as_slice()).unwrap_or(&[]);
-                                Some(vsd_from_distances(&dist_test, de, dg, em.diameter_mm, &cfg.vsd)?)
-                            }
+                        Some(_) if !overlap(&est, g) => Some(vec![1.0; cfg.vsd.taus.len()]),
+                        Some(_) => {
+                            let missing = || Error::invalid("VSD", "a render the batch should have made is missing");
+                            let de = dist_est.as_deref().ok_or_else(missing)?;
+                            let dg = gt_dist.get(&g).map(|v| v.as_slice()).ok_or_else(missing)?;
+                            Some(vsd_from_distances(&dist_test, de, dg, em.diameter_mm, &cfg.vsd)?)
                         }
                     };
                     errors.push(GtErrors {
@@ -554,7 +584,7 @@ pub fn evaluate(
             evals.push(TargetEval {
                 obj_id,
                 valid: valid.iter().zip(&gt_objs).map(|(&v, &o)| v && o == obj_id).collect(),
-                width,
+                mspd_width_px: table_width_px.unwrap_or(width),
                 diameter_mm: em.diameter_mm,
                 ests,
             });
@@ -599,7 +629,7 @@ pub fn evaluate(
     }
     for (j, &th) in MSPD_THRESHOLDS_PX.iter().enumerate() {
         // factor = 640 / width, then factor · e < θ.
-        let m = tp(&|t, g| (640.0 / t.width as f64) * g.mspd_px, th);
+        let m = tp(&|t, g| (640.0 / t.mspd_width_px as f64) * g.mspd_px, th);
         all.2[j] = total_recall(&m);
         for (o, r) in obj_rec.iter_mut() {
             r.2[j] = recall(m.get(o).copied().unwrap_or(0), obj_targets[o]);

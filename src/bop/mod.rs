@@ -6,7 +6,8 @@
 //! * [`pose_error`] — MSSD/MSPD/ADD/ADI/re/te on the CPU in f64 over the model's vertices, minimised over the
 //!   expanded symmetry set, with the eval script's gating ([`pose_error::ErrorModel`]).
 //! * [`vsd`] — Visible Surface Discrepancy from three distance maps (CPU), with the depth renders of the estimate
-//!   and the GT from [`crate::render::Renderer`] (the runner renders each GT once per image).
+//!   and the GT from [`crate::render::Renderer`] (the runner renders each GT once per image, and the estimates and
+//!   GTs of one image and object that need a render in one depth batch).
 //! * [`matching`] — valid GTs (the `inst_count` most visible), top-`inst_count` estimates, greedy matching.
 //! * [`score`] — thresholds, recall, numpy-exact means, AR.
 //! * [`eval`] — the dataset runner behind `posemble bop-eval` and `posemble paper-table`.
@@ -40,3 +41,21 @@ pub const VSD_THRESHOLDS: [f64; 10] = VSD_TAUS;
 
 /// MSPD correctness thresholds θ in px at 640 px image width: `np.arange(5, 51, 5)`.
 pub const MSPD_THRESHOLDS_PX: [f64; 10] = [5.0, 10.0, 15.0, 20.0, 25.0, 30.0, 35.0, 40.0, 45.0, 50.0];
+
+/// The image width (px) the toolkit normalises MSPD by for a dataset (`dataset_params.py`'s `im_size` of the
+/// test split, spec bop.md §5): `dataset` is the BOP folder name (lm, lmo, tless, …; case-insensitive) and
+/// `split_type` the part of the split folder's name after `_` (`primesense` in `test_primesense`), if any.
+/// 640: LM, LM-O, YCB-V, TUD-L, IC-BIN, HB; 720: T-LESS (primesense and kinect); 1280: ITODD; 1920: HOPE, HOPEv2,
+/// HANDAL. None for any other dataset or split type (synthetic datasets, T-LESS canon, HB kinect …): the caller
+/// then uses the image's own width.
+pub fn toolkit_image_width_px(dataset: &str, split_type: Option<&str>) -> Option<u32> {
+    let st = split_type.map(str::to_ascii_lowercase);
+    let st = st.as_deref();
+    match (dataset.to_ascii_lowercase().as_str(), st) {
+        ("lm" | "lmo" | "ycbv" | "tudl" | "icbin" | "hb", None | Some("primesense")) => Some(640),
+        ("tless", None | Some("primesense") | Some("kinect")) => Some(720),
+        ("itodd", None) => Some(1280),
+        ("hope" | "hopev2" | "handal", None) => Some(1920),
+        _ => None,
+    }
+}

@@ -1,7 +1,8 @@
 //! Visible Surface Discrepancy (spec: bop.md §4.3, toolkit `pose_error.vsd` + `visibility.py`, "bop19" mode,
 //! "step" cost): takes the test depth image, the depth renders of the model at the estimated and the GT pose, K,
 //! δ, the τ list and the diameter, and gives one error in [0, 1] per τ. The renders come from
-//! [`crate::render::Renderer`] (GPU); the comparison runs on the CPU in f64 exactly as the toolkit's NumPy code:
+//! [`crate::render::Renderer`] (GPU; the runner renders the estimates and GTs of one image and object in one depth
+//! batch, [`render_distances_mm`]); the comparison runs on the CPU in f64 exactly as the toolkit's NumPy code:
 //! distances along the ray from f32 depth (f64 arithmetic), the visibility test on f32 distance differences.
 
 use super::pose_error::overlapping_sphere_projections;
@@ -95,7 +96,8 @@ pub fn vsd_from_distances(
 }
 
 /// Renders `mesh` alone at `pose` and returns its distance map (f64 mm, 0 = background). A pose whose model centre
-/// is behind the camera renders nothing (all zeros), as the toolkit's renderer clips it.
+/// is behind the camera renders nothing (all zeros), as the toolkit's renderer clips it. One full
+/// [`Renderer::render`] per pose: the path before depth batches, kept as the bench's baseline.
 pub fn render_distance_mm(
     ctx: &GpuContext,
     renderer: &Renderer,
@@ -111,6 +113,22 @@ pub fn render_distance_mm(
     let item = RenderItem { mesh, pose: *pose, instance_id: 1, albedo: [1.0; 3] };
     let out = renderer.render(ctx, &[item], k, width, height, &RenderOptions::default())?;
     Ok(depth_to_distance_mm(&out.depth_mm, width, k))
+}
+
+/// Renders `mesh` alone at each of `poses` in GPU batches ([`Renderer::render_depth_batch`]) and returns their
+/// distance maps in pose order: the same maps [`render_distance_mm`] gives one pose at a time (poses behind the
+/// camera give all zeros in both).
+pub fn render_distances_mm(
+    ctx: &GpuContext,
+    renderer: &Renderer,
+    mesh: &GpuMesh,
+    poses: &[Pose],
+    k: &Intrinsics,
+    width: u32,
+    height: u32,
+) -> Result<Vec<Vec<f64>>> {
+    let depths = renderer.render_depth_batch(ctx, mesh, poses, k, width, height)?;
+    Ok(depths.iter().map(|d| depth_to_distance_mm(d, width, k)).collect())
 }
 
 /// VSD of one estimate against one GT as `eval_calc_errors.py` computes it: 1 for every τ when the bounding-sphere
@@ -133,7 +151,6 @@ pub fn vsd(
     if !overlapping_sphere_projections(0.5 * diameter_mm, &est.t_mm, &gt.t_mm) {
         return Ok(vec![1.0; params.taus.len()]);
     }
-    let de = render_distance_mm(ctx, renderer, mesh, est, k, width, height)?;
-    let dg = render_distance_mm(ctx, renderer, mesh, gt, k, width, height)?;
-    vsd_from_distances(dist_test, &de, &dg, diameter_mm, params)
+    let maps = render_distances_mm(ctx, renderer, mesh, &[*est, *gt], k, width, height)?;
+    vsd_from_distances(dist_test, &maps[0], &maps[1], diameter_mm, params)
 }

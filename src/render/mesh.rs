@@ -8,9 +8,9 @@ use wgpu::util::DeviceExt;
 
 /// A mesh uploaded once and drawn many times.
 pub struct GpuMesh {
-    vertices: wgpu::Buffer,
-    indices: wgpu::Buffer,
-    n_indices: u32,
+    pub(super) vertices: wgpu::Buffer,
+    pub(super) indices: wgpu::Buffer,
+    pub(super) n_indices: u32,
     has_colors: bool,
     /// Centre of the vertices' bounding box, mm (for near/far planes).
     pub center_mm: nalgebra::Vector3<f64>,
@@ -20,7 +20,7 @@ pub struct GpuMesh {
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Vertex {
+pub(super) struct Vertex {
     pos: [f32; 3],
     normal: [f32; 3],
     color: [f32; 3],
@@ -105,19 +105,19 @@ impl Default for RenderOptions {
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct CameraUniform {
-    k: [f32; 4],
-    skew_w_h_near: [f32; 4],
-    far_ambient: [f32; 4],
-    light: [f32; 4],
+pub(super) struct CameraUniform {
+    pub(super) k: [f32; 4],
+    pub(super) skew_w_h_near: [f32; 4],
+    pub(super) far_ambient: [f32; 4],
+    pub(super) light: [f32; 4],
 }
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct ObjectUniform {
-    rt: [[f32; 4]; 3],
-    albedo: [f32; 4],
-    id: [u32; 4],
+pub(super) struct ObjectUniform {
+    pub(super) rt: [[f32; 4]; 3],
+    pub(super) albedo: [f32; 4],
+    pub(super) id: [u32; 4],
 }
 
 const FORMATS: [wgpu::TextureFormat; 4] = [
@@ -132,6 +132,8 @@ const BYTES_PER_PIXEL: [u32; 4] = [4, 16, 4, 4];
 pub struct Renderer {
     pipeline: wgpu::RenderPipeline,
     layout: wgpu::BindGroupLayout,
+    /// The depth-only batch pipeline ([`super::depth`]), built on first use.
+    pub(super) depth: std::sync::OnceLock<super::depth::DepthPipeline>,
 }
 
 impl Renderer {
@@ -212,7 +214,7 @@ impl Renderer {
                 multiview_mask: None,
                 cache: None,
             });
-            Renderer { pipeline, layout }
+            Renderer { pipeline, layout, depth: std::sync::OnceLock::new() }
         })
     }
 

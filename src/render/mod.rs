@@ -1,9 +1,10 @@
 //! The renderer: meshes with poses and K at W×H → per-pixel camera depth (mm, 0 = background), model-frame
 //! coordinates (mm), instance ids (visible part, 0 = background) and Lambertian-shaded RGB, z-buffered on the
 //! GPU ([`mesh`]); per-object full silhouettes by rendering objects alone. [`cpu`] is the f64 ray-caster the
-//! tests hold it against.
+//! tests hold it against. [`depth`] renders many poses of one mesh to depth only, in batches (for VSD).
 
 pub mod cpu;
+pub mod depth;
 pub mod mesh;
 
 pub use mesh::{GpuMesh, RenderItem, RenderOptions, Renderer};

@@ -9,7 +9,9 @@ use posemble::bop::eval::{average_time_per_image, evaluate, EvalConfig};
 use posemble::bop::matching::{match_poses, top_n_by_score, valid_gts, EstimateErrs};
 use posemble::bop::pose_error::{adi_brute_force, overlapping_sphere_projections, re_deg, te, ErrorModel};
 use posemble::bop::score::{numpy_mean, numpy_sum, AverageRecalls};
-use posemble::bop::vsd::{depth_to_distance_mm, vsd, vsd_from_distances, VsdParams};
+use posemble::bop::vsd::{
+    depth_to_distance_mm, render_distance_mm, render_distances_mm, vsd, vsd_from_distances, VsdParams,
+};
 use posemble::bop::{MSPD_THRESHOLDS_PX, VSD_TAUS};
 use posemble::geometry::rotation::matrix_from_rotvec;
 use posemble::geometry::{ContinuousSymmetry, Symmetries};
@@ -235,6 +237,12 @@ fn vsd_with_renders_self_zero_far_one() {
     assert!(overlapping_sphere_projections(d / 2.0, &side.t_mm, &gt.t_mm));
     let e = vsd(ctx(), renderer(), &gm, &side, &gt, &dist, &cam.k, 640, 480, d, &p).expect("vsd");
     assert!(e.iter().all(|&x| x > 0.99), "{e:?}");
+    // The runner's batched distance maps are the one-render-per-pose maps, exactly.
+    let batch = render_distances_mm(ctx(), renderer(), &gm, &[side, gt, far], &cam.k, 640, 480).expect("batch");
+    for (i, pose) in [side, gt, far].iter().enumerate() {
+        let single = render_distance_mm(ctx(), renderer(), &gm, pose, &cam.k, 640, 480).expect("single");
+        assert!(batch[i] == single, "pose {i}: batched distances differ");
+    }
     // Depth → distance along the ray: at the principal point they agree; elsewhere dist = z·|(x/z, y/z, 1)|.
     let k = Intrinsics::new(500.0, 500.0, 1.0, 0.0).expect("K");
     let dd = depth_to_distance_mm(&[1000.0, 1000.0, 0.0], 3, &k);
@@ -411,6 +419,34 @@ fn hand_built_dataset_gives_hand_computed_recalls() {
     let gt_res = gt_as_results(&root);
     let rep = evaluate(Some((ctx(), renderer())), &root, &gt_res, &EvalConfig::default(), |_, _| {}).expect("eval");
     assert_eq!(rep.ar.ar, Some(1.0));
+}
+
+#[test]
+fn mspd_is_normalised_by_the_toolkits_dataset_width() {
+    use posemble::bop::toolkit_image_width_px as width;
+    assert_eq!(width("lmo", None), Some(640));
+    assert_eq!(width("YCBV", None), Some(640));
+    assert_eq!(width("tless", Some("primesense")), Some(720));
+    assert_eq!(width("tless", None), Some(720));
+    assert_eq!(width("itodd", None), Some(1280));
+    assert_eq!(width("hopev2", None), Some(1920));
+    assert_eq!(width("handal", None), Some(1920));
+    assert_eq!(width("tless", Some("canon")), None, "not in the spec's table: the image's width");
+    assert_eq!(width("posemble-synth", None), None);
+    // The hand-built 320-px dataset in a folder named "tless": MSPD is scaled by 640/720 instead of 640/320. The
+    // 8 px estimate becomes 7.11 (correct from θ = 10), the 20 px one 17.8 (from θ = 20), the exact one always, and
+    // image 2's obj-1 estimate, 100 mm = 50 px from the valid GT 0, 44.4 (from θ = 45; at 640/320 it never is).
+    let (src, ests) = hand_dataset("bop_mspd_width_src");
+    let root = common::tmp_dir("bop_mspd_width").join("tless");
+    std::fs::rename(&src, &root).expect("rename");
+    let cfg = EvalConfig { compute_vsd: false, ..Default::default() };
+    let rep = evaluate(None, &root, &ests, &cfg, |_, _| {}).expect("eval");
+    assert_eq!(rep.recalls.mspd, [1, 2, 2, 3, 3, 3, 3, 3, 4, 4].map(|n| n as f64 / 5.0));
+    // The same folder under its own name keeps the image's width (the hand-built test's recalls).
+    let back = common::tmp_dir("bop_mspd_width_back").join("posemble-hand");
+    std::fs::rename(&root, &back).expect("rename");
+    let rep = evaluate(None, &back, &ests, &cfg, |_, _| {}).expect("eval");
+    assert_eq!(rep.recalls.mspd, [1, 1, 1, 2, 2, 2, 2, 2, 3, 3].map(|n| n as f64 / 5.0));
 }
 
 /// Every GT as an estimate with score = visib_fract (so the top inst_count are the valid GTs).

@@ -209,3 +209,115 @@ fn render_rejects_bad_input() {
     assert!(GpuMesh::new(ctx(), &Mesh::default(), "empty").is_err(), "empty mesh");
     assert!(Intrinsics::new(0.0, 500.0, 32.0, 24.0).is_err(), "K with fx = 0");
 }
+
+// ------------------------------------------------------------------------------------------------ depth batches
+
+fn lmo_obj5_gt_pose() -> Pose {
+    // GT pose of obj 5 in LM-O scene 2 image 3 (tests/data/lmo/test/000002/scene_gt.json).
+    Pose::from_bop(
+        &[
+            0.94893088,
+            0.30725587,
+            -0.07208124,
+            0.24200515,
+            -0.85502122,
+            -0.45872652,
+            -0.20257109,
+            0.41784038,
+            -0.88568011,
+        ],
+        &[134.36598053, 45.77287271, 964.78389285],
+    )
+    .expect("GT pose")
+}
+
+#[test]
+fn depth_batch_equals_single_renders_bit_for_bit_and_the_ray_caster() {
+    let mesh = posemble::io::ply::read_ply(common::asset("models/lmo/obj_000005.ply")).expect("ply");
+    let gm = GpuMesh::new(ctx(), &mesh, "lmo obj 5").expect("upload");
+    let (w, h) = (160u32, 120u32);
+    let k = Intrinsics::new(572.4114 / 4.0, 573.57043 / 4.0, 81.2, 60.4).expect("K");
+    let gt = lmo_obj5_gt_pose();
+    let mut rng = CounterRng::new(common::seed("depth_batch_vs_single"), [0; 3]);
+    let mut poses = vec![gt];
+    for _ in 0..4 {
+        // Fresh random poses around the GT: random rotation, ±60 mm sideways, 700..1300 mm deep.
+        let r = posemble::geometry::rotation::random_rotation(&mut rng);
+        let t =
+            Vector3::new(rng.next_f64() * 120.0 - 60.0, rng.next_f64() * 120.0 - 60.0, 700.0 + rng.next_f64() * 600.0);
+        poses.push(Pose::new(r, t));
+    }
+    // Partly outside the image (centre near the left edge), and behind the camera.
+    poses.push(Pose::new(gt.r, Vector3::new(-560.0, 10.0, 1000.0)));
+    poses.push(Pose::new(gt.r, Vector3::new(0.0, 0.0, -900.0)));
+    let behind = poses.len() - 1;
+    // Whole batch in one submission, and split into submissions of 3 (3 + 3 drawn poses, the behind one skipped).
+    let one = renderer().render_depth_batch(ctx(), &gm, &poses, &k, w, h).expect("batch");
+    let split = renderer().render_depth_batch_chunked(ctx(), &gm, &poses, &k, w, h, 3).expect("batch split");
+    assert_eq!(one.len(), poses.len());
+    let n_px = (w * h) as usize;
+    for (i, pose) in poses.iter().enumerate() {
+        assert_eq!(one[i].len(), n_px);
+        // The readback is poisoned with NaN before the copy: none may survive.
+        assert!(one[i].iter().chain(&split[i]).all(|d| d.is_finite() && *d >= 0.0), "pose {i}: poison or < 0");
+        let bits = |v: &[f32]| v.iter().map(|d| d.to_bits()).collect::<Vec<u32>>();
+        assert_eq!(bits(&one[i]), bits(&split[i]), "pose {i}: split batch differs");
+        if i == behind {
+            assert!(one[i].iter().all(|&d| d == 0.0), "behind the camera renders nothing");
+            let item = RenderItem { mesh: &gm, pose: *pose, instance_id: 1, albedo: [1.0; 3] };
+            assert!(renderer().render(ctx(), &[item], &k, w, h, &RenderOptions::default()).is_err());
+            continue;
+        }
+        let single = render_gpu(&[(&gm, *pose, 1)], &k, w, h, &RenderOptions::default());
+        let differ = (0..n_px).filter(|&p| one[i][p].to_bits() != single.depth_mm[p].to_bits()).count();
+        let fg = single.depth_mm.iter().filter(|&&d| d > 0.0).count();
+        assert_eq!(differ, 0, "pose {i}: {differ} of {fg} foreground px differ from the single render");
+        assert!(fg > 50, "pose {i} covers {fg} px");
+    }
+    // The partly outside pose is cut by the image's left edge.
+    let cut = &one[behind - 1];
+    assert!((0..h as usize).any(|v| cut[v * w as usize] > 0.0), "touches column 0");
+    // Against the f64 ray-caster on the GT pose (same tolerances as the full render's test).
+    let cpu = raycast(&[(&mesh, gt, 1)], &k, w, h);
+    let (mut mask_mismatch, mut over, mut fg) = (0, 0, 0);
+    for p in 0..n_px {
+        let (a, b) = (one[0][p] > 0.0, cpu.instance[p] != 0);
+        fg += b as usize;
+        if a != b {
+            mask_mismatch += 1;
+        } else if a && (one[0][p] - cpu.depth_mm[p]).abs() > 0.1 {
+            over += 1;
+        }
+    }
+    assert!(fg > 200, "{fg}");
+    assert!((mask_mismatch as f64) < 0.02 * fg as f64, "{mask_mismatch} of {fg}");
+    assert!((over as f64) < 0.02 * fg as f64, "{over} of {fg} over 0.1 mm");
+}
+
+#[test]
+fn depth_batch_splits_at_device_limits_and_rejects_bad_input() {
+    use posemble::render::depth::{depth_poses_per_submission, DEPTH_BATCH_BYTES_BUDGET};
+    let limits = wgpu::Limits::default();
+    // 640 px rows are 2560 B (already aligned): 1 228 800 B per 640×480 layer.
+    let layer = 2560u64 * 480;
+    assert_eq!(depth_poses_per_submission(&limits, 640, 480, usize::MAX), (DEPTH_BATCH_BYTES_BUDGET / layer) as usize);
+    let l = wgpu::Limits { max_texture_array_layers: 5, ..wgpu::Limits::default() };
+    assert_eq!(depth_poses_per_submission(&l, 640, 480, usize::MAX), 5);
+    assert_eq!(depth_poses_per_submission(&l, 640, 480, 2), 2);
+    let l = wgpu::Limits { max_buffer_size: 3 * layer + 1, ..wgpu::Limits::default() };
+    assert_eq!(depth_poses_per_submission(&l, 640, 480, usize::MAX), 3);
+    // 100 px rows pad to 512 B.
+    let l = wgpu::Limits { max_buffer_size: 512 * 10 - 1, ..wgpu::Limits::default() };
+    assert_eq!(depth_poses_per_submission(&l, 100, 10, usize::MAX), 0, "one layer does not fit");
+
+    let gm = GpuMesh::new(ctx(), &cube(40.0), "cube").expect("upload");
+    let k = k_small();
+    let ok = Pose::new(Matrix3::identity(), Vector3::new(0.0, 0.0, 500.0));
+    assert!(renderer().render_depth_batch(ctx(), &gm, &[], &k, 64, 48).expect("empty").is_empty());
+    assert!(renderer().render_depth_batch(ctx(), &gm, &[ok], &k, 0, 48).is_err());
+    assert!(renderer().render_depth_batch(ctx(), &gm, &[ok], &k, 64, 1 << 20).is_err());
+    assert!(renderer().render_depth_batch_chunked(ctx(), &gm, &[ok], &k, 64, 48, 0).is_err());
+    let skewed = Pose::new(Matrix3::new(1.0, 0.2, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0), Vector3::new(0.0, 0.0, 500.0));
+    let e = renderer().render_depth_batch(ctx(), &gm, &[ok, skewed], &k, 64, 48).unwrap_err();
+    assert!(e.to_string().contains("pose 1"), "{e}");
+}
