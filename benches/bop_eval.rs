@@ -1,13 +1,23 @@
 //! BOP evaluation speed: per-estimate errors as `bop::eval::evaluate` computes them for LM-O obj 5 (22 831 vertices,
 //! no symmetry) on the real LM-O test image, without VSD (MSSD, MSPD, ADD, ADI, re, te on the CPU in f64) and with
-//! VSD (plus one GPU depth render of the estimate at 640×480 and the 307 200-pixel comparison; the GT render is
-//! cached per image, as in the runner). Prints estimates per second for both and their ratio, measured in the same
-//! run. Per estimate without VSD: ≈ 4 passes over 22 831 vertices (~30 flops each) plus ADI's grid queries.
+//! VSD (depth renders of the estimates and the GT at 640×480 plus the 307 200-pixel comparison per estimate), the
+//! VSD renders two ways, measured in the same run:
+//! * `one_render_per_pose`: the path before depth batches, one full `Renderer::render` per pose (four targets,
+//!   28 B/px read back, one submission each) via `vsd::render_distance_mm`;
+//! * `batched`: what the runner does now, the estimates and the GT of one image and object in one depth-only
+//!   batch (`Renderer::render_depth_batch`: one encoder, one submission, 4 B/px read back) via
+//!   `vsd::render_distances_mm`.
+//!
+//! Both render the GT once per batch of estimates, as the runner does per image. Batch sizes: 1 estimate (LM-O's
+//! usual target, inst_count 1) and 8 estimates (multi-instance targets). Prints estimates per second of each and the
+//! ratios. Per estimate without VSD: ≈ 4 passes over 22 831 vertices (~30 flops each) plus ADI's grid queries.
 
-use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use nalgebra::Vector3;
 use posemble::bop::pose_error::{re_deg, te, ErrorModel};
-use posemble::bop::vsd::{depth_to_distance_mm, render_distance_mm, vsd_from_distances, VsdParams};
+use posemble::bop::vsd::{
+    depth_to_distance_mm, render_distance_mm, render_distances_mm, vsd_from_distances, VsdParams,
+};
 use posemble::gpu::GpuContext;
 use posemble::io::bop::Scene;
 use posemble::io::models::ModelSet;
@@ -33,7 +43,6 @@ fn bench_errors(c: &mut Criterion) {
     let gt = scene.gt.as_ref().expect("gt")[&3].iter().find(|g| g.obj_id == 5).expect("obj 5").pose;
     let depth = scene.read_depth_mm(3).expect("depth");
     let dist_test = depth_to_distance_mm(&depth.depth_mm, 640, &cam.k);
-    let dist_gt = render_distance_mm(ctx, &renderer, &gm, &gt, &cam.k, 640, 480).expect("gt render");
     let mut rng = CounterRng::new(11, [5, 0, 0]);
     let ests: Vec<Pose> = (0..8)
         .map(|_| {
@@ -50,31 +59,66 @@ fn bench_errors(c: &mut Criterion) {
             + re_deg(e, &gt)
             + te(e, &gt)
     };
-    let with_vsd = |e: &Pose| {
-        let de = render_distance_mm(ctx, &renderer, &gm, e, &cam.k, 640, 480).expect("render");
-        let v = vsd_from_distances(&dist_test, &de, &dist_gt, em.diameter_mm, &params).expect("vsd");
-        no_vsd(e) + v[0]
+    // The old path: the GT and each estimate rendered by its own full render.
+    let one_per_pose = |ests: &[Pose]| {
+        let dg = render_distance_mm(ctx, &renderer, &gm, &gt, &cam.k, 640, 480).expect("gt render");
+        ests.iter()
+            .map(|e| {
+                let de = render_distance_mm(ctx, &renderer, &gm, e, &cam.k, 640, 480).expect("render");
+                no_vsd(e) + vsd_from_distances(&dist_test, &de, &dg, em.diameter_mm, &params).expect("vsd")[0]
+            })
+            .sum::<f64>()
     };
+    // The runner's path: the estimates and the GT in one depth batch.
+    let batched = |ests: &[Pose]| {
+        let poses: Vec<Pose> = ests.iter().copied().chain([gt]).collect();
+        let maps = render_distances_mm(ctx, &renderer, &gm, &poses, &cam.k, 640, 480).expect("batch render");
+        let dg = &maps[ests.len()];
+        ests.iter()
+            .zip(&maps)
+            .map(|(e, de)| no_vsd(e) + vsd_from_distances(&dist_test, de, dg, em.diameter_mm, &params).expect("vsd")[0])
+            .sum::<f64>()
+    };
+    // Same numbers both ways (the depth images are bit-equal).
+    for n in [1, 8] {
+        assert_eq!(one_per_pose(&ests[..n]), batched(&ests[..n]), "batched VSD differs from the old path");
+    }
     let mut g = c.benchmark_group("bop_errors_lmo_obj5_640x480");
     g.sample_size(10);
     g.throughput(Throughput::Elements(ests.len() as u64));
     g.bench_function("errors_without_vsd_cpu", |b| b.iter(|| ests.iter().map(no_vsd).sum::<f64>()));
-    g.bench_function("errors_with_vsd_gpu_render", |b| b.iter(|| ests.iter().map(with_vsd).sum::<f64>()));
+    for n in [1usize, 8] {
+        g.throughput(Throughput::Elements(n as u64));
+        g.bench_with_input(BenchmarkId::new("with_vsd_one_render_per_pose", n), &n, |b, &n| {
+            b.iter(|| one_per_pose(&ests[..n]))
+        });
+        g.bench_with_input(BenchmarkId::new("with_vsd_batched", n), &n, |b, &n| b.iter(|| batched(&ests[..n])));
+    }
     g.finish();
-    // Estimates per second of both, measured here in one run.
-    let t = Instant::now();
-    let s1: f64 = ests.iter().map(no_vsd).sum();
-    let a = t.elapsed().as_secs_f64();
-    let t = Instant::now();
-    let s2: f64 = ests.iter().map(with_vsd).sum();
-    let b = t.elapsed().as_secs_f64();
-    println!(
-        "bop errors on {}: without VSD {:.1} estimates/s, with VSD {:.1} estimates/s (VSD costs ×{:.1}); checksums {s1:.3} {s2:.3}",
-        ctx.info.name,
-        ests.len() as f64 / a,
-        ests.len() as f64 / b,
-        b / a
-    );
+    // Estimates per second of each, measured here in one run (best of 3 to damp the shared machine's noise).
+    let best = |f: &dyn Fn() -> f64| {
+        (0..3)
+            .map(|_| {
+                let t = Instant::now();
+                std::hint::black_box(f());
+                t.elapsed().as_secs_f64()
+            })
+            .fold(f64::INFINITY, f64::min)
+    };
+    let a = best(&|| ests.iter().map(no_vsd).sum::<f64>());
+    println!("bop errors on {}: without VSD {:.1} estimates/s", ctx.info.name, ests.len() as f64 / a);
+    for n in [1usize, 8] {
+        let old = best(&|| one_per_pose(&ests[..n]));
+        let new = best(&|| batched(&ests[..n]));
+        println!(
+            "  with VSD, {n} estimate(s) + GT per batch: one render per pose {:.1} estimates/s, batched {:.1} \
+             estimates/s (batched ×{:.2} faster; VSD costs ×{:.1} over no VSD)",
+            n as f64 / old,
+            n as f64 / new,
+            old / new,
+            (new / n as f64) / (a / ests.len() as f64)
+        );
+    }
 }
 
 criterion_group!(benches, bench_errors);

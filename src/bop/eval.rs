@@ -340,6 +340,10 @@ pub fn average_time_per_image(results: &[PoseResult]) -> Result<f64> {
     Ok(if times.is_empty() { -1.0 } else { numpy_mean(&times) })
 }
 
+/// Estimates of one target whose VSD renders go into one depth batch (with the GTs they need): bounds the
+/// distance maps held at once (2.5 MB each at 640×480) on targets with many instances.
+const VSD_BATCH_ESTIMATES: usize = 16;
+
 /// Errors and scores of one (image, object) target, kept for the matching passes.
 /// Recall lists being filled: VSD `[τ][θ]`, MSSD `[θ]`, MSPD `[θ]`.
 type RecallLists = (Vec<[f64; 10]>, [f64; 10], [f64; 10]);
@@ -511,35 +515,41 @@ pub fn evaluate(
             let top = top_n_by_score(&scores, inst_count as usize);
             let gt_ids: Vec<usize> = (0..gts.len()).filter(|&g| gts[g].obj_id == obj_id).collect();
             let top_poses: Vec<crate::Pose> = top.iter().map(|&e| results[idx[e]].pose).collect();
-            // VSD renders: the estimates whose bounding sphere's projection overlaps some GT's, and those GTs (once
-            // per image), in one batch; every other pair is settled by the shortcut (VSD = 1).
+            // VSD renders, per group of VSD_BATCH_ESTIMATES estimates: those whose bounding sphere's projection
+            // overlaps some GT's, and those GTs (once per image), in one depth batch; every other pair is settled by
+            // the shortcut (VSD = 1).
             let overlap = |est: &crate::Pose, g: usize| {
                 super::pose_error::overlapping_sphere_projections(0.5 * em.diameter_mm, &est.t_mm, &gts[g].pose.t_mm)
             };
             let mut est_dist: Vec<Option<Vec<f64>>> = vec![None; top.len()];
-            if let Some((ctx, renderer)) = gpu {
-                let need_est: Vec<usize> =
-                    (0..top.len()).filter(|&e| gt_ids.iter().any(|&g| overlap(&top_poses[e], g))).collect();
-                let need_gt: Vec<usize> = gt_ids
-                    .iter()
-                    .copied()
-                    .filter(|&g| !gt_dist.contains_key(&g) && need_est.iter().any(|&e| overlap(&top_poses[e], g)))
-                    .collect();
-                if !need_est.is_empty() {
-                    let mesh = gpu_meshes.get(&obj_id).ok_or_else(|| Error::invalid("VSD", "no GPU mesh"))?;
-                    let poses: Vec<crate::Pose> =
-                        need_est.iter().map(|&e| top_poses[e]).chain(need_gt.iter().map(|&g| gts[g].pose)).collect();
-                    let mut maps = render_distances_mm(ctx, renderer, mesh, &poses, &cam.k, width, height)?.into_iter();
-                    for &e in &need_est {
-                        est_dist[e] = maps.next();
-                    }
-                    for &g in &need_gt {
-                        gt_dist.insert(g, maps.next().unwrap_or_default());
-                    }
-                }
-            }
             let mut ests = Vec::with_capacity(top.len());
             for (j, &est_id) in top.iter().enumerate() {
+                if let (Some((ctx, renderer)), 0) = (gpu, j % VSD_BATCH_ESTIMATES) {
+                    let group = j..(j + VSD_BATCH_ESTIMATES).min(top.len());
+                    let need_est: Vec<usize> =
+                        group.filter(|&e| gt_ids.iter().any(|&g| overlap(&top_poses[e], g))).collect();
+                    let need_gt: Vec<usize> = gt_ids
+                        .iter()
+                        .copied()
+                        .filter(|&g| !gt_dist.contains_key(&g) && need_est.iter().any(|&e| overlap(&top_poses[e], g)))
+                        .collect();
+                    if !need_est.is_empty() {
+                        let mesh = gpu_meshes.get(&obj_id).ok_or_else(|| Error::invalid("VSD", "no GPU mesh"))?;
+                        let poses: Vec<crate::Pose> = need_est
+                            .iter()
+                            .map(|&e| top_poses[e])
+                            .chain(need_gt.iter().map(|&g| gts[g].pose))
+                            .collect();
+                        let mut maps =
+                            render_distances_mm(ctx, renderer, mesh, &poses, &cam.k, width, height)?.into_iter();
+                        for &e in &need_est {
+                            est_dist[e] = maps.next();
+                        }
+                        for &g in &need_gt {
+                            gt_dist.insert(g, maps.next().unwrap_or_default());
+                        }
+                    }
+                }
                 let r = &results[idx[est_id]];
                 let est = r.pose;
                 let dist_est = est_dist[j].take();
