@@ -559,6 +559,71 @@ fn lmo_gt_as_results_gives_ar_one_on_what_we_can_evaluate() {
 }
 
 #[test]
+fn runner_vsd_in_batches_equals_one_render_per_pose() {
+    // The real LM-O image with one obj-5 target of inst_count 17 and 17 estimates: more than one batch group of
+    // the runner (16), near poses (rendered), a far one (the sphere shortcut) and one behind the camera. Each
+    // estimate's VSD must equal the old path's: one full render per pose, then vsd_from_distances.
+    let root = common::tmp_dir("bop_vsd_batches");
+    let scene = root.join("test/000002");
+    std::fs::create_dir_all(scene.join("depth")).expect("dirs");
+    for f in ["scene_camera.json", "scene_gt.json", "depth/000003.png"] {
+        std::fs::copy(common::data(&format!("lmo/test/000002/{f}")), scene.join(f)).expect("copy");
+    }
+    std::fs::write(
+        root.join("test_targets_bop19.json"),
+        r#"[{"scene_id": 2, "im_id": 3, "obj_id": 5, "inst_count": 17}]"#,
+    )
+    .expect("targets");
+    let s = bio::Scene::open(&scene, 2).expect("scene");
+    let cam = *s.camera(3).expect("camera");
+    let gt = s.gt.as_ref().expect("gt")[&3].iter().find(|g| g.obj_id == 5).expect("obj 5").pose;
+    let mut rng = CounterRng::new(common::seed("bop_vsd_batches"), [0; 3]);
+    let mut poses: Vec<Pose> = (0..15)
+        .map(|_| {
+            let w = Vector3::new(rng.next_normal(), rng.next_normal(), rng.next_normal()) * 0.05;
+            let dt = Vector3::new(rng.next_normal(), rng.next_normal(), rng.next_normal()) * 15.0;
+            Pose::new(matrix_from_rotvec(&w) * gt.r, gt.t_mm + dt)
+        })
+        .collect();
+    poses.push(Pose::new(gt.r, gt.t_mm + Vector3::new(600.0, 0.0, 0.0)));
+    poses.push(Pose::new(gt.r, Vector3::new(0.0, 0.0, -900.0)));
+    let results: Vec<PoseResult> = poses
+        .iter()
+        .enumerate()
+        .map(|(i, &pose)| PoseResult {
+            scene_id: 2,
+            im_id: 3,
+            obj_id: 5,
+            score: 1.0 - i as f64 / 100.0,
+            pose,
+            time_s: 1.0,
+        })
+        .collect();
+    let cfg = EvalConfig { models_dir: Some(common::asset("models/lmo")), ..Default::default() };
+    let rep = evaluate(Some((ctx(), renderer())), &root, &results, &cfg, |_, _| {}).expect("eval");
+    assert_eq!(rep.counts.evaluated, 17);
+    let mesh = posemble::io::models::load_mesh(common::asset("models/lmo/obj_000005.ply")).expect("model");
+    let gm = posemble::render::GpuMesh::new(ctx(), &mesh, "obj 5").expect("upload");
+    let depth = s.read_depth_mm(3).expect("depth");
+    let dist = depth_to_distance_mm(&depth.depth_mm, depth.width_px, &cam.k);
+    let d = 201.404;
+    let dg = render_distance_mm(ctx(), renderer(), &gm, &gt, &cam.k, 640, 480).expect("gt render");
+    let mut rendered = 0;
+    for rec in &rep.estimates {
+        let est = poses[rec.est_id];
+        let want = if overlapping_sphere_projections(d / 2.0, &est.t_mm, &gt.t_mm) {
+            rendered += 1;
+            let de = render_distance_mm(ctx(), renderer(), &gm, &est, &cam.k, 640, 480).expect("render");
+            vsd_from_distances(&dist, &de, &dg, d, &VsdParams::default()).expect("vsd")
+        } else {
+            vec![1.0; 10]
+        };
+        assert_eq!(rec.errors[0].vsd.as_deref(), Some(&want[..]), "estimate {}", rec.est_id);
+    }
+    assert!(rendered >= 16, "{rendered} estimates needed a render");
+}
+
+#[test]
 fn synthetic_dataset_gt_gives_one_and_shifts_give_hand_recalls() {
     let seed = common::seed("bop_synth_eval");
     let root = common::tmp_dir("bop_synth_eval");
