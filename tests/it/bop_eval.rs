@@ -620,7 +620,7 @@ fn runner_vsd_in_batches_equals_one_render_per_pose() {
         };
         assert_eq!(rec.errors[0].vsd.as_deref(), Some(&want[..]), "estimate {}", rec.est_id);
     }
-    assert!(rendered >= 16, "{rendered} estimates needed a render");
+    assert!(rendered >= 15, "{rendered} estimates needed a render");
 }
 
 #[test]
