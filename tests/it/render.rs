@@ -280,12 +280,12 @@ fn depth_batch_equals_single_renders_bit_for_bit_and_the_ray_caster() {
     // Against the f64 ray-caster on the GT pose (same tolerances as the full render's test).
     let cpu = raycast(&[(&mesh, gt, 1)], &k, w, h);
     let (mut mask_mismatch, mut over, mut fg) = (0, 0, 0);
-    for p in 0..n_px {
-        let (a, b) = (one[0][p] > 0.0, cpu.instance[p] != 0);
+    for ((&d_gpu, &d_cpu), &id) in one[0].iter().zip(&cpu.depth_mm).zip(&cpu.instance) {
+        let (a, b) = (d_gpu > 0.0, id != 0);
         fg += b as usize;
         if a != b {
             mask_mismatch += 1;
-        } else if a && (one[0][p] - cpu.depth_mm[p]).abs() > 0.1 {
+        } else if a && (d_gpu - d_cpu).abs() > 0.1 {
             over += 1;
         }
     }
