@@ -9,7 +9,9 @@ use posemble::bop::eval::{average_time_per_image, evaluate, EvalConfig};
 use posemble::bop::matching::{match_poses, top_n_by_score, valid_gts, EstimateErrs};
 use posemble::bop::pose_error::{adi_brute_force, overlapping_sphere_projections, re_deg, te, ErrorModel};
 use posemble::bop::score::{numpy_mean, numpy_sum, AverageRecalls};
-use posemble::bop::vsd::{depth_to_distance_mm, vsd, vsd_from_distances, VsdParams};
+use posemble::bop::vsd::{
+    depth_to_distance_mm, render_distance_mm, render_distances_mm, vsd, vsd_from_distances, VsdParams,
+};
 use posemble::bop::{MSPD_THRESHOLDS_PX, VSD_TAUS};
 use posemble::geometry::rotation::matrix_from_rotvec;
 use posemble::geometry::{ContinuousSymmetry, Symmetries};
@@ -235,6 +237,12 @@ fn vsd_with_renders_self_zero_far_one() {
     assert!(overlapping_sphere_projections(d / 2.0, &side.t_mm, &gt.t_mm));
     let e = vsd(ctx(), renderer(), &gm, &side, &gt, &dist, &cam.k, 640, 480, d, &p).expect("vsd");
     assert!(e.iter().all(|&x| x > 0.99), "{e:?}");
+    // The runner's batched distance maps are the one-render-per-pose maps, exactly.
+    let batch = render_distances_mm(ctx(), renderer(), &gm, &[side, gt, far], &cam.k, 640, 480).expect("batch");
+    for (i, pose) in [side, gt, far].iter().enumerate() {
+        let single = render_distance_mm(ctx(), renderer(), &gm, pose, &cam.k, 640, 480).expect("single");
+        assert!(batch[i] == single, "pose {i}: batched distances differ");
+    }
     // Depth → distance along the ray: at the principal point they agree; elsewhere dist = z·|(x/z, y/z, 1)|.
     let k = Intrinsics::new(500.0, 500.0, 1.0, 0.0).expect("K");
     let dd = depth_to_distance_mm(&[1000.0, 1000.0, 0.0], 3, &k);
@@ -413,6 +421,34 @@ fn hand_built_dataset_gives_hand_computed_recalls() {
     assert_eq!(rep.ar.ar, Some(1.0));
 }
 
+#[test]
+fn mspd_is_normalised_by_the_toolkits_dataset_width() {
+    use posemble::bop::toolkit_image_width_px as width;
+    assert_eq!(width("lmo", None), Some(640));
+    assert_eq!(width("YCBV", None), Some(640));
+    assert_eq!(width("tless", Some("primesense")), Some(720));
+    assert_eq!(width("tless", None), Some(720));
+    assert_eq!(width("itodd", None), Some(1280));
+    assert_eq!(width("hopev2", None), Some(1920));
+    assert_eq!(width("handal", None), Some(1920));
+    assert_eq!(width("tless", Some("canon")), None, "not in the spec's table: the image's width");
+    assert_eq!(width("posemble-synth", None), None);
+    // The hand-built 320-px dataset in a folder named "tless": MSPD is scaled by 640/720 instead of 640/320. The
+    // 8 px estimate becomes 7.11 (correct from θ = 10), the 20 px one 17.8 (from θ = 20), the exact one always, and
+    // image 2's obj-1 estimate, 100 mm = 50 px from the valid GT 0, 44.4 (from θ = 45; at 640/320 it never is).
+    let (src, ests) = hand_dataset("bop_mspd_width_src");
+    let root = common::tmp_dir("bop_mspd_width").join("tless");
+    std::fs::rename(&src, &root).expect("rename");
+    let cfg = EvalConfig { compute_vsd: false, ..Default::default() };
+    let rep = evaluate(None, &root, &ests, &cfg, |_, _| {}).expect("eval");
+    assert_eq!(rep.recalls.mspd, [1, 2, 2, 3, 3, 3, 3, 3, 4, 4].map(|n| n as f64 / 5.0));
+    // The same folder under its own name keeps the image's width (the hand-built test's recalls).
+    let back = common::tmp_dir("bop_mspd_width_back").join("posemble-hand");
+    std::fs::rename(&root, &back).expect("rename");
+    let rep = evaluate(None, &back, &ests, &cfg, |_, _| {}).expect("eval");
+    assert_eq!(rep.recalls.mspd, [1, 1, 1, 2, 2, 2, 2, 2, 3, 3].map(|n| n as f64 / 5.0));
+}
+
 /// Every GT as an estimate with score = visib_fract (so the top inst_count are the valid GTs).
 fn gt_as_results(root: &Path) -> Vec<PoseResult> {
     let ds = bio::BopDataset::open(root, "test").expect("dataset");
@@ -520,6 +556,71 @@ fn lmo_gt_as_results_gives_ar_one_on_what_we_can_evaluate() {
     assert_eq!(rep.ar.ar, Some(1.0), "{:?}", rep.ar);
     let e = &rep.estimates[0].errors[0];
     assert!(e.mssd_mm < 0.01 && e.mspd_px < 0.01, "{e:?}");
+}
+
+#[test]
+fn runner_vsd_in_batches_equals_one_render_per_pose() {
+    // The real LM-O image with one obj-5 target of inst_count 17 and 17 estimates: more than one batch group of
+    // the runner (16), near poses (rendered), a far one (the sphere shortcut) and one behind the camera. Each
+    // estimate's VSD must equal the old path's: one full render per pose, then vsd_from_distances.
+    let root = common::tmp_dir("bop_vsd_batches");
+    let scene = root.join("test/000002");
+    std::fs::create_dir_all(scene.join("depth")).expect("dirs");
+    for f in ["scene_camera.json", "scene_gt.json", "depth/000003.png"] {
+        std::fs::copy(common::data(&format!("lmo/test/000002/{f}")), scene.join(f)).expect("copy");
+    }
+    std::fs::write(
+        root.join("test_targets_bop19.json"),
+        r#"[{"scene_id": 2, "im_id": 3, "obj_id": 5, "inst_count": 17}]"#,
+    )
+    .expect("targets");
+    let s = bio::Scene::open(&scene, 2).expect("scene");
+    let cam = *s.camera(3).expect("camera");
+    let gt = s.gt.as_ref().expect("gt")[&3].iter().find(|g| g.obj_id == 5).expect("obj 5").pose;
+    let mut rng = CounterRng::new(common::seed("bop_vsd_batches"), [0; 3]);
+    let mut poses: Vec<Pose> = (0..15)
+        .map(|_| {
+            let w = Vector3::new(rng.next_normal(), rng.next_normal(), rng.next_normal()) * 0.05;
+            let dt = Vector3::new(rng.next_normal(), rng.next_normal(), rng.next_normal()) * 15.0;
+            Pose::new(matrix_from_rotvec(&w) * gt.r, gt.t_mm + dt)
+        })
+        .collect();
+    poses.push(Pose::new(gt.r, gt.t_mm + Vector3::new(600.0, 0.0, 0.0)));
+    poses.push(Pose::new(gt.r, Vector3::new(0.0, 0.0, -900.0)));
+    let results: Vec<PoseResult> = poses
+        .iter()
+        .enumerate()
+        .map(|(i, &pose)| PoseResult {
+            scene_id: 2,
+            im_id: 3,
+            obj_id: 5,
+            score: 1.0 - i as f64 / 100.0,
+            pose,
+            time_s: 1.0,
+        })
+        .collect();
+    let cfg = EvalConfig { models_dir: Some(common::asset("models/lmo")), ..Default::default() };
+    let rep = evaluate(Some((ctx(), renderer())), &root, &results, &cfg, |_, _| {}).expect("eval");
+    assert_eq!(rep.counts.evaluated, 17);
+    let mesh = posemble::io::models::load_mesh(common::asset("models/lmo/obj_000005.ply")).expect("model");
+    let gm = posemble::render::GpuMesh::new(ctx(), &mesh, "obj 5").expect("upload");
+    let depth = s.read_depth_mm(3).expect("depth");
+    let dist = depth_to_distance_mm(&depth.depth_mm, depth.width_px, &cam.k);
+    let d = 201.404;
+    let dg = render_distance_mm(ctx(), renderer(), &gm, &gt, &cam.k, 640, 480).expect("gt render");
+    let mut rendered = 0;
+    for rec in &rep.estimates {
+        let est = poses[rec.est_id];
+        let want = if overlapping_sphere_projections(d / 2.0, &est.t_mm, &gt.t_mm) {
+            rendered += 1;
+            let de = render_distance_mm(ctx(), renderer(), &gm, &est, &cam.k, 640, 480).expect("render");
+            vsd_from_distances(&dist, &de, &dg, d, &VsdParams::default()).expect("vsd")
+        } else {
+            vec![1.0; 10]
+        };
+        assert_eq!(rec.errors[0].vsd.as_deref(), Some(&want[..]), "estimate {}", rec.est_id);
+    }
+    assert!(rendered >= 15, "{rendered} estimates needed a render");
 }
 
 #[test]
