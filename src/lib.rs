@@ -1,12 +1,42 @@
 //! posemble: 6D object pose estimation with calibrated deep-ensemble uncertainty.
 //!
-//! The ground floor: a GPU runtime on wgpu ([`gpu`]), pose geometry ([`geometry`]), model and BOP dataset I/O
-//! ([`io`]), a wgpu rasteriser that renders depth, object coordinates, masks and shaded RGB ([`render`]), and
-//! synthetic BOP-format scenes with exact ground truth ([`synth`]). On the CPU: ensemble statistics over member
-//! poses ([`ensemble`]), their calibration over a data set ([`calibration`]) and PNG plots ([`report`]).
+//! An [`Engine`] holds the ensemble (trained SurfEmb networks, [`nets`], or a [`SimulatedEnsemble`]) and the
+//! prepared objects; [`Engine::estimate`] takes an RGB image, K, 2D detections and optionally depth, and gives per
+//! detection the N member poses, the symmetry-aligned mean with standard deviations in every representation
+//! ([`ensemble`]), and timings per stage. Stages, in data-flow order: crops ([`geometry`]) → member outputs
+//! ([`nets`] or the simulated source) → correspondences ([`correspondence`]) → P3P, scoring, refinement
+//! ([`hypotheses`]) → ensemble statistics ([`ensemble`]); over data sets: [`engine::runner`], the BOP metrics
+//! ([`bop`]), calibration ([`calibration`]), plots ([`report`]), the debug view ([`debug`]), the benchmark
+//! harness ([`bench`]). Underneath: a wgpu runtime ([`gpu`]), I/O ([`io`]), a rasteriser ([`render`]) and
+//! synthetic BOP scenes ([`synth`]).
 //!
 //! Conventions (stated once): x_cam = R·x_model + t; lengths in mm; R and K row-major in files; pixel (u, v)'s
 //! centre is at (u, v) (OpenCV); the camera looks along +z with x right and y down.
+//!
+//! A 3-member ensemble on the shipped LM-O test image. The repository ships no trained weights, so this one is
+//! SIMULATED (it fakes the networks from the true pose); with SurfEmb checkpoints, pass
+//! `MemberSource::Networks { ensemble: posemble::nets::Ensemble::load(ctx, &paths)?, .. }` instead.
+//!
+//! ```
+//! use posemble::io::{bop::BopDataset, models::ModelSet};
+//! use posemble::{gpu::GpuContext, Detection, Engine, EngineConfig, MemberSource, SimulatedEnsemble};
+//!
+//! let ctx = GpuContext::shared()?;
+//! let models = ModelSet::load(concat!(env!("CARGO_MANIFEST_DIR"), "/assets/models/lmo"))?;
+//! let sim = SimulatedEnsemble { members: 3, sigma: 0.1, ..Default::default() };
+//! let engine = Engine::new(ctx, &models, MemberSource::Simulated(sim), EngineConfig::quick())?;
+//!
+//! let scene = BopDataset::open(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/lmo"), "test")?.scene(2)?;
+//! let gt = scene.gt.as_ref().unwrap()[&3].iter().find(|g| g.obj_id == 5).unwrap().pose;
+//! let det = Detection { obj_id: 5, bbox_xywh_px: [376.0, 226.0, 60.0, 92.0], score: 1.0, gt_pose: Some(gt) };
+//! let result = engine.estimate(&scene.read_rgb(3)?, &scene.camera(3)?.k, &[det], None)?;
+//!
+//! let stats = result.detections[0].ensemble.as_ref().expect("three member poses");
+//! let t_std_mm = stats.std.translation_mm;
+//! assert!((stats.mean_pose.t_mm - gt.t_mm).norm() < 30.0);
+//! println!("t = {:?} ± {t_std_mm:?} mm in {:.2} s", stats.mean_pose.t_mm, result.timings.total_s);
+//! # Ok::<(), posemble::Error>(())
+//! ```
 //!
 //! Render a shipped BOP model at a pose and count its pixels:
 //!

@@ -37,7 +37,13 @@ fn peak_kernel(ctx: &GpuContext, entry: &'static str) -> std::sync::Arc<crate::g
 }
 
 /// Runs `fma_chain` (`iters` rounds) or `copy` (`iters` ignored) over `src` into `dst`; waits for the queue.
-pub fn peak_gpu(ctx: &GpuContext, src: &GpuBuffer<[f32; 4]>, dst: &GpuBuffer<[f32; 4]>, iters: u32, copy: bool) -> Result<()> {
+pub fn peak_gpu(
+    ctx: &GpuContext,
+    src: &GpuBuffer<[f32; 4]>,
+    dst: &GpuBuffer<[f32; 4]>,
+    iters: u32,
+    copy: bool,
+) -> Result<()> {
     if src.len() != dst.len() || src.is_empty() {
         return Err(Error::shape("peak buffers", &[src.len()], &[dst.len()]));
     }
@@ -229,8 +235,16 @@ fn scene(ctx: &GpuContext, renderer: &Renderer, models: &ModelSet) -> Result<(im
     let model = models.models.first().ok_or_else(|| Error::invalid("bench models", "no model"))?;
     let mesh = crate::render::GpuMesh::new(ctx, &model.mesh, "bench")?;
     let k = Intrinsics::new(572.4114, 573.57043, 325.2611, 242.04899)?;
-    let pose = Pose::new(crate::geometry::rotation::matrix_from_euler_xyz([2.2, -0.4, 0.9]), Vector3::new(8.0, -5.0, 700.0));
-    let out = renderer.render(ctx, &[RenderItem { mesh: &mesh, pose, instance_id: 1, albedo: [0.7; 3] }], &k, 640, 480, &RenderOptions::default())?;
+    let pose =
+        Pose::new(crate::geometry::rotation::matrix_from_euler_xyz([2.2, -0.4, 0.9]), Vector3::new(8.0, -5.0, 700.0));
+    let out = renderer.render(
+        ctx,
+        &[RenderItem { mesh: &mesh, pose, instance_id: 1, albedo: [0.7; 3] }],
+        &k,
+        640,
+        480,
+        &RenderOptions::default(),
+    )?;
     let mask = out.visible_mask(1);
     let b = crate::synth::scene::bbox_of(
         mask.iter().enumerate().filter(|(_, &m)| m).map(|(i, _)| ((i % 640) as i64, (i / 640) as i64)),
@@ -242,7 +256,12 @@ fn scene(ctx: &GpuContext, renderer: &Renderer, models: &ModelSet) -> Result<(im
 }
 
 /// Runs the harness. `models` must hold at least one object (the first is used). `log` gets progress lines.
-pub fn run_bench(ctx: &GpuContext, models: &ModelSet, cfg: &BenchConfig, mut log: impl FnMut(&str)) -> Result<BenchReport> {
+pub fn run_bench(
+    ctx: &GpuContext,
+    models: &ModelSet,
+    cfg: &BenchConfig,
+    mut log: impl FnMut(&str),
+) -> Result<BenchReport> {
     if cfg.members.is_empty() || cfg.members.contains(&0) {
         return Err(Error::invalid("bench members", "need member counts ≥ 1"));
     }

@@ -94,13 +94,20 @@ pub fn detection_view(
             .collect();
         let mut masks = Vec::new();
         for (it, (mi, _)) in items.iter().zip(&det.member_poses) {
-            if let Ok(s) = engine.renderer().silhouettes(engine.context(), std::slice::from_ref(it), &crop.k_crop, res as u32, res as u32) {
+            if let Ok(s) = engine.renderer().silhouettes(
+                engine.context(),
+                std::slice::from_ref(it),
+                &crop.k_crop,
+                res as u32,
+                res as u32,
+            ) {
                 masks.push((s.into_iter().next().unwrap_or_default(), MEMBER_COLOURS[mi % MEMBER_COLOURS.len()]));
             }
         }
         if let Some(gt) = det.detection.gt_pose {
             let it = RenderItem { mesh, pose: gt, instance_id: 1, albedo: [0.5; 3] };
-            if let Ok(s) = engine.renderer().silhouettes(engine.context(), &[it], &crop.k_crop, res as u32, res as u32) {
+            if let Ok(s) = engine.renderer().silhouettes(engine.context(), &[it], &crop.k_crop, res as u32, res as u32)
+            {
                 masks.push((s.into_iter().next().unwrap_or_default(), [255, 255, 255]));
             }
         }
@@ -122,12 +129,8 @@ pub fn detection_view(
                 Representation::EulerXyz | Representation::Rotvec => " rad",
                 _ => "",
             };
-            let comps = rep
-                .component_names()
-                .iter()
-                .zip(s.std.get(rep))
-                .map(|(c, &v)| (format!("{c}{unit}"), v))
-                .collect();
+            let comps =
+                rep.component_names().iter().zip(s.std.get(rep)).map(|(c, &v)| (format!("{c}{unit}"), v)).collect();
             std_table.push((rep.name().to_string(), comps));
         }
         let t = s.mean_pose.t_mm;

@@ -207,9 +207,10 @@ pub struct DetectionResult {
 impl DetectionResult {
     /// The pose to report: the ensemble mean, else the best member's pose.
     pub fn pose(&self) -> Option<Pose> {
-        self.ensemble.as_ref().map(|e| e.mean_pose).or_else(|| {
-            self.member_poses.iter().max_by(|a, b| a.1.score.total_cmp(&b.1.score)).map(|(_, m)| m.pose)
-        })
+        self.ensemble
+            .as_ref()
+            .map(|e| e.mean_pose)
+            .or_else(|| self.member_poses.iter().max_by(|a, b| a.1.score.total_cmp(&b.1.score)).map(|(_, m)| m.pose))
     }
 
     /// Mean of the member scores (−∞ without poses).
@@ -343,7 +344,10 @@ impl<'g> Engine<'g> {
                 return Err(Error::invalid("simulated sigma", format!("must be ≥ 0 and finite, got {}", s.sigma)));
             }
             if !(0.0..=1.0).contains(&s.outlier_fraction) {
-                return Err(Error::invalid("simulated outlier fraction", format!("{} not in [0, 1]", s.outlier_fraction)));
+                return Err(Error::invalid(
+                    "simulated outlier fraction",
+                    format!("{} not in [0, 1]", s.outlier_fraction),
+                ));
             }
         }
         if let MemberSource::Networks { ensemble, object_index, .. } = &source {
@@ -359,7 +363,8 @@ impl<'g> Engine<'g> {
         let renderer = Renderer::new(ctx)?;
         let mut objects = BTreeMap::new();
         for model in &models.models {
-            let (points_mm, normals) = model.mesh.sample_surface(config.surface_samples, config.seed ^ model.id as u64)?;
+            let (points_mm, normals) =
+                model.mesh.sample_surface(config.surface_samples, config.seed ^ model.id as u64)?;
             let sphere = model.mesh.bounding_sphere()?;
             let center_mm = [sphere.center_mm.x, sphere.center_mm.y, sphere.center_mm.z];
             let mesh = GpuMesh::new(ctx, &model.mesh, &format!("obj {}", model.id))?;
@@ -469,10 +474,11 @@ impl<'g> Engine<'g> {
         let (w, h) = image.dimensions();
         if let Some(d) = depth {
             if d.size_px() != (w, h) {
-                return Err(Error::shape("depth image", &[h as usize, w as usize], &[
-                    d.height_px as usize,
-                    d.width_px as usize,
-                ]));
+                return Err(Error::shape(
+                    "depth image",
+                    &[h as usize, w as usize],
+                    &[d.height_px as usize, d.width_px as usize],
+                ));
             }
         }
         let mut timings = StageTimings::default();
@@ -540,7 +546,8 @@ impl<'g> Engine<'g> {
                         ensemble.forward(self.ctx, &crops)?.read(self.ctx)?
                     };
                     for (ci, &i) in runnable.iter().enumerate() {
-                        outputs[i] = per_member.iter().map(|m| (m[ci].query.clone(), m[ci].mask_logits.clone())).collect();
+                        outputs[i] =
+                            per_member.iter().map(|m| (m[ci].query.clone(), m[ci].mask_logits.clone())).collect();
                     }
                 }
             }
@@ -553,7 +560,12 @@ impl<'g> Engine<'g> {
                         .enumerate()
                         .filter_map(|(j, d)| {
                             let o = self.objects.get(&d.obj_id)?;
-                            Some(RenderItem { mesh: &o.mesh, pose: d.gt_pose?, instance_id: j as u32 + 1, albedo: [0.5; 3] })
+                            Some(RenderItem {
+                                mesh: &o.mesh,
+                                pose: d.gt_pose?,
+                                instance_id: j as u32 + 1,
+                                albedo: [0.5; 3],
+                            })
                         })
                         .collect();
                     let out = self.renderer.render(
@@ -575,7 +587,15 @@ impl<'g> Engine<'g> {
                                 seed: sim.seed,
                                 ..Default::default()
                             };
-                            simulate_net_output(&out.xyz_mm, &mask, &obj.fourier[m], &obj.points_mm, &cfg, m as u32, det_id)
+                            simulate_net_output(
+                                &out.xyz_mm,
+                                &mask,
+                                &obj.fourier[m],
+                                &obj.points_mm,
+                                &cfg,
+                                m as u32,
+                                det_id,
+                            )
                         })
                         .collect::<Result<_>>()?;
                 }

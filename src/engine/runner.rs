@@ -73,7 +73,8 @@ fn pose_json(p: &Pose) -> Value {
 
 fn pose_from_json(v: &Value, path: &Path, field: &str) -> Result<Pose> {
     let nums = |k: &str, n: usize| -> Result<Vec<f64>> {
-        let a = v.get(k).and_then(Value::as_array).ok_or_else(|| Error::parse(path, format!("{field}.{k}"), "missing"))?;
+        let a =
+            v.get(k).and_then(Value::as_array).ok_or_else(|| Error::parse(path, format!("{field}.{k}"), "missing"))?;
         let x: Vec<f64> = a.iter().filter_map(Value::as_f64).collect();
         if x.len() != n {
             return Err(Error::parse(path, format!("{field}.{k}"), format!("expected {n} numbers")));
@@ -207,7 +208,8 @@ pub fn image_detections(
                         if g.obj_id != d.obj_id {
                             continue;
                         }
-                        let o = iou(d.bbox_px, i.bbox_visib.map(|x| x as f64)).max(iou(d.bbox_px, i.bbox_obj.map(|x| x as f64)));
+                        let o = iou(d.bbox_px, i.bbox_visib.map(|x| x as f64))
+                            .max(iou(d.bbox_px, i.bbox_obj.map(|x| x as f64)));
                         if o > 0.0 && best.is_none_or(|b| o > b.1) {
                             best = Some((gt_id, o));
                         }
@@ -243,7 +245,11 @@ fn read_done(path: &Path) -> Result<Vec<Value>> {
 }
 
 /// Runs the engine over the dataset. `progress(images_done, images_total, detections_done)` after each image.
-pub fn run_dataset(engine: &Engine, cfg: &RunConfig, mut progress: impl FnMut(usize, usize, usize)) -> Result<RunSummary> {
+pub fn run_dataset(
+    engine: &Engine,
+    cfg: &RunConfig,
+    mut progress: impl FnMut(usize, usize, usize),
+) -> Result<RunSummary> {
     let ds = BopDataset::open(&cfg.dataset, &cfg.split)?;
     let mut images = run_images(&ds)?;
     if let Some(n) = cfg.max_images {
@@ -257,8 +263,9 @@ pub fn run_dataset(engine: &Engine, cfg: &RunConfig, mut progress: impl FnMut(us
         "use_depth": cfg.use_depth, "engine": cfg.fingerprint,
     });
     if run_json.is_file() {
-        let old: Value = serde_json::from_str(&std::fs::read_to_string(&run_json).map_err(|e| Error::io(&run_json, e))?)
-            .map_err(|e| Error::parse(&run_json, "json", e.to_string()))?;
+        let old: Value =
+            serde_json::from_str(&std::fs::read_to_string(&run_json).map_err(|e| Error::io(&run_json, e))?)
+                .map_err(|e| Error::parse(&run_json, "json", e.to_string()))?;
         if old != fingerprint {
             return Err(Error::invalid(
                 run_json.display().to_string(),
@@ -277,10 +284,8 @@ pub fn run_dataset(engine: &Engine, cfg: &RunConfig, mut progress: impl FnMut(us
             writeln!(f, "{v}").map_err(|e| Error::io(&jsonl, e))?;
         }
     }
-    let done_keys: BTreeSet<(u64, u64)> = done
-        .iter()
-        .filter_map(|v| Some((v.get("scene_id")?.as_u64()?, v.get("im_id")?.as_u64()?)))
-        .collect();
+    let done_keys: BTreeSet<(u64, u64)> =
+        done.iter().filter_map(|v| Some((v.get("scene_id")?.as_u64()?, v.get("im_id")?.as_u64()?))).collect();
     let images_resumed = images.iter().filter(|(s, i)| done_keys.contains(&(*s as u64, *i as u64))).count();
     let file_dets: BTreeMap<(u32, u32), Vec<crate::io::detections::Detection>> = match &cfg.detections {
         DetectionSource::File(p) => {
@@ -354,7 +359,12 @@ pub fn run_dataset(engine: &Engine, cfg: &RunConfig, mut progress: impl FnMut(us
 }
 
 /// Writes OUT/members/member_NN.csv and OUT/ensemble_mean.csv from the JSON lines.
-fn write_csvs(out: &Path, src: &Path, done: &[&Value], members: usize) -> Result<(Vec<PathBuf>, PathBuf, usize, usize)> {
+fn write_csvs(
+    out: &Path,
+    src: &Path,
+    done: &[&Value],
+    members: usize,
+) -> Result<(Vec<PathBuf>, PathBuf, usize, usize)> {
     let mut per_member: Vec<Vec<PoseResult>> = vec![Vec::new(); members];
     let mut mean = Vec::new();
     let (mut n_dets, mut n_mean) = (0, 0);

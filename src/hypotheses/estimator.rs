@@ -183,7 +183,9 @@ pub const HYPOTHESIS_ROTATION_TOL: f64 = 1e-3;
 
 fn is_rotation(p: &Pose) -> bool {
     let e = p.r.transpose() * p.r - nalgebra::Matrix3::identity();
-    e.iter().all(|x| x.abs() <= HYPOTHESIS_ROTATION_TOL) && p.r.determinant() > 0.0 && p.t_mm.iter().all(|x| x.is_finite())
+    e.iter().all(|x| x.abs() <= HYPOTHESIS_ROTATION_TOL)
+        && p.r.determinant() > 0.0
+        && p.t_mm.iter().all(|x| x.is_finite())
 }
 
 /// Picks the best kept hypothesis of one item: counts, pose, score, reason.

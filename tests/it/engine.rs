@@ -23,7 +23,8 @@ fn dataset() -> &'static PathBuf {
         let mut cfg = SynthConfig { scenes: 1, images_per_scene: 1, seed: 11, ..Default::default() };
         cfg.scene.objects_per_image = (3, 3);
         let k = cfg.scene.k;
-        cfg.scene.k = Intrinsics::new(k.fx * 0.5, k.fy * 0.5, (k.cx + 0.5) * 0.5 - 0.5, (k.cy + 0.5) * 0.5 - 0.5).expect("K");
+        cfg.scene.k =
+            Intrinsics::new(k.fx * 0.5, k.fy * 0.5, (k.cx + 0.5) * 0.5 - 0.5, (k.cy + 0.5) * 0.5 - 0.5).expect("K");
         cfg.scene.width = 320;
         cfg.scene.height = 240;
         synthesize(ctx(), crate::gpu_shared::renderer(), &models, &cfg, &dir, |_, _| {}).expect("synth");
@@ -80,14 +81,17 @@ fn errors(e: &Engine) -> Vec<(f64, f64, f64, f64)> {
         })
         .collect();
     let visib: Vec<f64> = info[&1].iter().filter(|i| i.bbox_visib[2] > 0).map(|i| i.visib_fract).collect();
-    let r = e.estimate_frame(posemble::engine::frame_id(1, 1), &rgb, &scene.camera(1).expect("cam").k, &dets, None).expect("estimate");
+    let r = e
+        .estimate_frame(posemble::engine::frame_id(1, 1), &rgb, &scene.camera(1).expect("cam").k, &dets, None)
+        .expect("estimate");
     r.detections
         .iter()
         .zip(visib)
         .filter_map(|(d, v)| {
             let s = d.ensemble.as_ref()?;
             let syms = &models.get(d.detection.obj_id).expect("model").info.symmetries;
-            let gt = align_to(&d.detection.gt_pose.expect("gt"), &s.mean_pose, syms, ContinuousMode::Exact).expect("align");
+            let gt =
+                align_to(&d.detection.gt_pose.expect("gt"), &s.mean_pose, syms, ContinuousMode::Exact).expect("align");
             let st = s.std.translation_mm;
             Some((
                 geodesic_angle_rad(&s.mean_pose.r, &gt.r).to_degrees(),
@@ -170,7 +174,8 @@ fn same_seed_same_poses_and_bad_detections_get_reasons() {
     let e = engine(2, 0.1, 0.0, 3);
     let a = e.estimate(&rgb, &k, &dets, None).expect("a");
     let b = e.estimate(&rgb, &k, &dets, None).expect("b");
-    let poses = |r: &posemble::engine::ImageResult| -> Vec<Option<Pose>> { r.detections.iter().map(|d| d.pose()).collect() };
+    let poses =
+        |r: &posemble::engine::ImageResult| -> Vec<Option<Pose>> { r.detections.iter().map(|d| d.pose()).collect() };
     assert_eq!(poses(&a), poses(&b), "same seed, same poses");
     assert!(a.detections[0].pose().is_some());
     for (i, what) in [(1, "obj_id 99"), (2, "no crop"), (3, "true pose")] {

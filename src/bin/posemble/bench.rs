@@ -60,7 +60,8 @@ pub fn bench(a: &BenchArgs) -> Result<Value> {
         cfg.nets_res_px = r;
     }
     cfg.nets = !a.no_nets;
-    let models_dir = a.models.clone().unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/models/lmo"));
+    let models_dir =
+        a.models.clone().unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/models/lmo"));
     let models = ModelSet::load(&models_dir)?;
     let ctx = GpuContext::shared()?;
     let t0 = std::time::Instant::now();

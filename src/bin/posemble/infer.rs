@@ -293,7 +293,8 @@ fn reports(ctx: &GpuContext, renderer: &posemble::render::Renderer, a: &InferArg
     files.push(p);
     let ens = rep.summary();
     let field = |v: &Value, k: &str| v.get(k).and_then(Value::as_f64);
-    let ar_of = |v: &Value| json!({ "AR": v["AR"], "AR_VSD": v["AR_VSD"], "AR_MSSD": v["AR_MSSD"], "AR_MSPD": v["AR_MSPD"] });
+    let ar_of =
+        |v: &Value| json!({ "AR": v["AR"], "AR_VSD": v["AR_VSD"], "AR_MSSD": v["AR_MSSD"], "AR_MSPD": v["AR_MSPD"] });
     let mut baseline = serde_json::Map::new();
     for k in ["AR", "AR_VSD", "AR_MSSD", "AR_MSPD"] {
         let xs: Vec<f64> = member_ar.iter().filter_map(|v| field(v, k)).collect();
@@ -322,8 +323,11 @@ fn reports(ctx: &GpuContext, renderer: &posemble::render::Renderer, a: &InferArg
         plots.extend(plots_for_domain(&cal_dir, d)?);
     }
     let jp = cal_dir.join("uncertainty.json");
-    std::fs::write(&jp, serde_json::to_string_pretty(&json!({ "unmatched_gt_instances": unmatched, "domains": domains }))?)
-        .map_err(|e| Error::io(&jp, e))?;
+    std::fs::write(
+        &jp,
+        serde_json::to_string_pretty(&json!({ "unmatched_gt_instances": unmatched, "domains": domains }))?,
+    )
+    .map_err(|e| Error::io(&jp, e))?;
     let ucs: Vec<Value> = domains
         .iter()
         .map(|d| {
@@ -543,7 +547,8 @@ fn detection_table(dataset: &Path, run: &RunSummary, models_dir: &Path) -> Resul
     let text = std::fs::read_to_string(&run.images_jsonl).map_err(|e| Error::io(&run.images_jsonl, e))?;
     let mut rows = Vec::new();
     for line in text.lines().filter(|l| !l.trim().is_empty()) {
-        let v: Value = serde_json::from_str(line).map_err(|e| Error::parse(&run.images_jsonl, "line", e.to_string()))?;
+        let v: Value =
+            serde_json::from_str(line).map_err(|e| Error::parse(&run.images_jsonl, "line", e.to_string()))?;
         let (scene_id, im_id) = (v["scene_id"].as_u64().unwrap_or(0) as u32, v["im_id"].as_u64().unwrap_or(0) as u32);
         let scene = ds.scene(scene_id)?;
         let gt_list = scene.gt.as_ref().and_then(|g| g.get(&im_id));
@@ -577,17 +582,34 @@ fn detection_table(dataset: &Path, run: &RunSummary, models_dir: &Path) -> Resul
 
 fn print_human(v: &Value, rows: &[Value]) {
     eprintln!("\n== posemble demo: {} ==", v["ensemble_label"].as_str().unwrap_or(""));
-    eprintln!("{:>5} {:>5} {:>4} | {:>26} | {:>20} | {:>16} | {:>14}", "scene", "image", "obj", "mean t (mm)", "std t (mm)", "std rotvec (°)", "err (°, mm)");
+    eprintln!(
+        "{:>5} {:>5} {:>4} | {:>26} | {:>20} | {:>16} | {:>14}",
+        "scene", "image", "obj", "mean t (mm)", "std t (mm)", "std rotvec (°)", "err (°, mm)"
+    );
     let f3 = |x: &Value, s: f64| -> String {
-        x.as_array().map_or("-".into(), |a| a.iter().map(|y| format!("{:.1}", y.as_f64().unwrap_or(f64::NAN) * s)).collect::<Vec<_>>().join(" "))
+        x.as_array().map_or("-".into(), |a| {
+            a.iter().map(|y| format!("{:.1}", y.as_f64().unwrap_or(f64::NAN) * s)).collect::<Vec<_>>().join(" ")
+        })
     };
     for r in rows {
         let err = &r["error_vs_gt"];
         eprintln!(
             "{:>5} {:>5} {:>4} | {:>26} | {:>20} | {:>16} | {:>14}",
-            r["scene_id"].to_string(), r["im_id"].to_string(), r["obj_id"].to_string(),
-            f3(&r["mean_t_mm"], 1.0), f3(&r["std_t_mm"], 1.0), f3(&r["std_rotvec_rad"], 180.0 / std::f64::consts::PI),
-            if err.is_null() { "-".to_string() } else { format!("{:.2}, {:.1}", err["rot_deg"].as_f64().unwrap_or(f64::NAN), err["t_mm"].as_f64().unwrap_or(f64::NAN)) },
+            r["scene_id"].to_string(),
+            r["im_id"].to_string(),
+            r["obj_id"].to_string(),
+            f3(&r["mean_t_mm"], 1.0),
+            f3(&r["std_t_mm"], 1.0),
+            f3(&r["std_rotvec_rad"], 180.0 / std::f64::consts::PI),
+            if err.is_null() {
+                "-".to_string()
+            } else {
+                format!(
+                    "{:.2}, {:.1}",
+                    err["rot_deg"].as_f64().unwrap_or(f64::NAN),
+                    err["t_mm"].as_f64().unwrap_or(f64::NAN)
+                )
+            },
         );
     }
     if let Some(b) = v.get("bop") {
@@ -607,7 +629,12 @@ fn print_human(v: &Value, rows: &[Value]) {
 pub fn demo(a: &DemoArgs) -> Result<Value> {
     let models = a.models.clone().unwrap_or_else(crate::default_models);
     let dataset = a.out.join("dataset");
-    let synth_cfg = posemble::synth::SynthConfig { scenes: 1, images_per_scene: a.images, seed: a.engine.seed, ..Default::default() };
+    let synth_cfg = posemble::synth::SynthConfig {
+        scenes: 1,
+        images_per_scene: a.images,
+        seed: a.engine.seed,
+        ..Default::default()
+    };
     let written = crate::synth(&models, &dataset, &synth_cfg)?;
     let mut engine = a.engine.clone();
     engine.simulated = engine.weights.is_empty();
@@ -649,7 +676,17 @@ pub fn demo(a: &DemoArgs) -> Result<Value> {
     let (scene_id, im_id, det, _) = debug_detection(&eng, &ds, &DetectionSource::GtCrops, 0)?;
     let png = a.out.join("debug_view.png");
     let curves = curves_from_report(&run.calibration);
-    let png = write_debug_view(&eng, scene_id, im_id, 0, &det, curves, "reliability: whole demo dataset, pooled per representation", &png, (1280, 900));
+    let png = write_debug_view(
+        &eng,
+        scene_id,
+        im_id,
+        0,
+        &det,
+        curves,
+        "reliability: whole demo dataset, pooled per representation",
+        &png,
+        (1280, 900),
+    );
     v["debug_png"] = match png {
         Ok(p) => json!(p),
         Err(e) => json!(format!("not written: {e:#}")),
