@@ -56,13 +56,13 @@ impl Default for EngineConfig {
 }
 
 impl EngineConfig {
-    /// A small, fast configuration (crop 96 px, m = 4 000, 1 000 hypotheses): what the demo and the tests use on
+    /// A small, fast configuration (crop 96 px, m = 3 000, 600 hypotheses): what the demo and the tests use on
     /// a CPU Vulkan driver.
     pub fn quick() -> Self {
         let mut c = EngineConfig::default();
         c.crop.res_px = 96;
-        c.surface_samples = 4000;
-        c.estimator.n_hyp = 1000;
+        c.surface_samples = 3000;
+        c.estimator.n_hyp = 600;
         c.estimator.refine_logz_samples = 1024;
         c
     }
@@ -667,8 +667,11 @@ impl<'g> Engine<'g> {
                 .members
                 .iter()
                 .filter_map(|e| {
-                    let pose = e.refined.or(e.pose)?;
-                    Some((e.member, MemberPose { pose, score: e.score }))
+                    // f32 solutions carry |RᵀR − I| up to ~1e-4: project onto SO(3) so files and statistics get
+                    // exact rotations.
+                    let p = e.refined.or(e.pose)?;
+                    let r = crate::geometry::rotation::nearest_rotation(&p.r).ok()?;
+                    Some((e.member, MemberPose { pose: Pose::new(r, p.t_mm), score: e.score }))
                 })
                 .collect();
             let obj = &self.objects[&r.detection.obj_id];

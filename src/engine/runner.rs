@@ -95,7 +95,7 @@ pub fn image_json(scene_id: u32, im_id: u32, r: &ImageResult, gt_ids: &[Option<u
                 .members
                 .iter()
                 .map(|e| {
-                    let fin = e.refined.or(e.pose);
+                    let fin = d.member_poses.iter().find(|(m, _)| *m == e.member).map(|(_, p)| p.pose);
                     json!({
                         "member": e.member,
                         "pose": fin.as_ref().map(pose_json),

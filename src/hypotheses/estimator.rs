@@ -349,10 +349,16 @@ pub fn estimate(
                     mi,
                     det.detection_id,
                 ) {
-                    Ok((p, rep)) => {
-                        est.refined = Some(p);
-                        est.refine_report = Some(rep);
-                    }
+                    Ok((p, rep)) => match local_step_problem(&pose, &p, object.diameter_mm) {
+                        None => {
+                            est.refined = Some(p);
+                            est.refine_report = Some(rep);
+                        }
+                        Some(why) => {
+                            est.refine_note = Some(format!("refinement rejected: {why}"));
+                            est.refine_report = Some(rep);
+                        }
+                    },
                     Err(e) => est.refine_note = Some(format!("refinement skipped: {e}")),
                 }
             }
@@ -360,6 +366,29 @@ pub fn estimate(
         timings.refine_s = t.elapsed().as_secs_f64();
     }
     Ok(Estimates { items: out, timings })
+}
+
+/// Largest rotation a local refinement may apply (SurfEmb's refinement is a local optimisation).
+pub const REFINE_MAX_ROTATION_RAD: f64 = std::f64::consts::FRAC_PI_4;
+/// Largest translation a local refinement may apply, in object diameters.
+pub const REFINE_MAX_TRANSLATION_DIAMETERS: f64 = 0.5;
+
+/// Why a refined pose is not a local refinement of `initial` (None when it is): behind the camera, or moved by
+/// more than [`REFINE_MAX_ROTATION_RAD`] / [`REFINE_MAX_TRANSLATION_DIAMETERS`]. Border-clamped sampling makes
+/// the objective flat far from the crop, where BFGS can run away.
+#[allow(clippy::neg_cmp_op_on_partial_ord)]
+pub fn local_step_problem(initial: &Pose, refined: &Pose, diameter_mm: f64) -> Option<String> {
+    let dt = (refined.t_mm - initial.t_mm).norm();
+    let dr = crate::geometry::rotation::geodesic_angle_rad(&refined.r, &initial.r);
+    if !(refined.t_mm.z > 0.0) || !refined.t_mm.iter().all(|x| x.is_finite()) {
+        Some(format!("the refined pose is not in front of the camera (t_z = {:.1} mm)", refined.t_mm.z))
+    } else if !(dt <= REFINE_MAX_TRANSLATION_DIAMETERS * diameter_mm) {
+        Some(format!("it moved {dt:.1} mm, more than half the diameter ({diameter_mm:.1} mm)"))
+    } else if !(dr <= REFINE_MAX_ROTATION_RAD) {
+        Some(format!("it rotated {:.1}°, more than 45°", dr.to_degrees()))
+    } else {
+        None
+    }
 }
 
 /// Refinement of one item: render the visible surface, build the log-partition image on the GPU, run BFGS.

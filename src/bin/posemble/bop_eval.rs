@@ -17,6 +17,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 /// Options shared by bop-eval and paper-table.
+#[derive(Clone)]
 pub struct EvalArgs {
     pub dataset: PathBuf,
     pub targets: Option<PathBuf>,

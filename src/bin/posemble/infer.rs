@@ -37,8 +37,11 @@ pub struct EngineOpts {
     #[arg(long, default_value_t = 10)]
     pub members: usize,
     /// Query noise σ of the simulated members (keys have amplitude 2.5).
-    #[arg(long, default_value_t = 0.3, alias = "simulated-sigma")]
+    #[arg(long, default_value_t = 0.3)]
     pub sigma: f64,
+    /// Shorthand for `--simulated --sigma S` (issue 4's spelling).
+    #[arg(long)]
+    pub simulated_sigma: Option<f64>,
     /// Fraction of wrong correspondences of the simulated members.
     #[arg(long, default_value_t = 0.1)]
     pub outliers: f64,
@@ -54,7 +57,7 @@ pub struct EngineOpts {
     /// Skip the local refinement.
     #[arg(long)]
     pub no_refine: bool,
-    /// Small sizes for a CPU driver: crop 96 px, m = 4 000, 1 000 hypotheses (each overridable).
+    /// Small sizes for a CPU driver: crop 96 px, m = 3 000, 600 hypotheses (each overridable).
     #[arg(long)]
     pub quick: bool,
     /// Seed of every random choice.
@@ -92,6 +95,16 @@ impl EngineOpts {
             "res_px": cfg.crop.res_px, "n_hyp": cfg.estimator.n_hyp, "surface_samples": cfg.surface_samples,
             "refine": cfg.estimator.refine, "seed": self.seed,
         })
+    }
+
+    /// Folds `--simulated-sigma` into `--simulated --sigma`.
+    pub fn normalised(&self) -> EngineOpts {
+        let mut o = self.clone();
+        if let Some(s) = self.simulated_sigma {
+            o.simulated = true;
+            o.sigma = s;
+        }
+        o
     }
 
     pub fn build<'g>(&self, ctx: &'g GpuContext, models: &ModelSet) -> Result<Engine<'g>> {
@@ -215,7 +228,8 @@ pub fn infer_run(a: &InferArgs, eval: bool) -> Result<InferOutput> {
     let ctx = GpuContext::shared()?;
     let mdir = models_dir(&a.dataset, a.models.as_deref());
     let models = ModelSet::load(&mdir)?;
-    let engine = a.engine.build(ctx, &models)?;
+    let opts = a.engine.normalised();
+    let engine = opts.build(ctx, &models)?;
     let cfg = RunConfig {
         dataset: a.dataset.clone(),
         split: a.test_split.clone(),
@@ -223,7 +237,7 @@ pub fn infer_run(a: &InferArgs, eval: bool) -> Result<InferOutput> {
         out: a.out.clone(),
         max_images: a.max_images,
         use_depth: a.depth,
-        fingerprint: a.engine.fingerprint(&engine.config),
+        fingerprint: opts.fingerprint(&engine.config),
     };
     let label = engine.source().label();
     eprintln!("posemble: {} ensemble of {} members on {}", label, engine.members(), ctx.info.name);
@@ -292,6 +306,21 @@ fn reports(ctx: &GpuContext, renderer: &posemble::render::Renderer, a: &InferArg
     std::fs::write(&p, rep.to_json().to_pretty()).map_err(|e| Error::io(&p, e))?;
     files.push(p);
     let ens = rep.summary();
+    // The paper's split: the ensemble mean on in-domain and on out-of-domain GT instances only.
+    let mut by_domain = serde_json::Map::new();
+    for dom in ["in-domain", "out-of-domain"] {
+        let args = EvalArgs { split: dom.into(), ..eval_args.clone() };
+        let r =
+            crate::bop_eval::run_eval(&args, &s.ensemble_csv, Some((ctx, renderer)), &format!("bop ensemble {dom}"))?;
+        let p = bop_dir.join(format!("ensemble_mean_{}.json", dom.replace('-', "_")));
+        std::fs::write(&p, r.to_json().to_pretty()).map_err(|e| Error::io(&p, e))?;
+        files.push(p);
+        let v = r.summary();
+        by_domain.insert(
+            dom.into(),
+            json!({ "AR": v["AR"], "AR_VSD": v["AR_VSD"], "AR_MSSD": v["AR_MSSD"], "AR_MSPD": v["AR_MSPD"] }),
+        );
+    }
     let field = |v: &Value, k: &str| v.get(k).and_then(Value::as_f64);
     let ar_of =
         |v: &Value| json!({ "AR": v["AR"], "AR_VSD": v["AR_VSD"], "AR_MSSD": v["AR_MSSD"], "AR_MSPD": v["AR_MSPD"] });
@@ -306,6 +335,7 @@ fn reports(ctx: &GpuContext, renderer: &posemble::render::Renderer, a: &InferArg
     }
     let bop = json!({
         "ensemble_mean": ar_of(&ens),
+        "ensemble_mean_by_domain": by_domain,
         "members_mean_std": baseline,
         "members": member_ar.iter().map(ar_of).collect::<Vec<_>>(),
     });
@@ -484,7 +514,7 @@ pub fn write_debug_view(
 pub fn debug(a: &DebugArgs) -> Result<Value> {
     let ctx = GpuContext::shared()?;
     let models = ModelSet::load(models_dir(&a.dataset, a.models.as_deref()))?;
-    let mut opts = a.engine.clone();
+    let mut opts = a.engine.normalised();
     if opts.weights.is_empty() && !opts.simulated {
         anyhow::bail!("pass --weights or --simulated");
     }
@@ -614,6 +644,7 @@ fn print_human(v: &Value, rows: &[Value]) {
     }
     if let Some(b) = v.get("bop") {
         eprintln!("BOP AR (ensemble mean): {}", b["ensemble_mean"]);
+        eprintln!("BOP AR (ensemble mean, by domain): {}", b["ensemble_mean_by_domain"]);
         eprintln!("BOP AR (members, mean/std): {}", b["members_mean_std"]);
     }
     if let Some(c) = v.get("calibration") {
@@ -636,7 +667,7 @@ pub fn demo(a: &DemoArgs) -> Result<Value> {
         ..Default::default()
     };
     let written = crate::synth(&models, &dataset, &synth_cfg)?;
-    let mut engine = a.engine.clone();
+    let mut engine = a.engine.normalised();
     engine.simulated = engine.weights.is_empty();
     engine.quick = true;
     let infer_args = InferArgs {
