@@ -1,7 +1,13 @@
-// Lambda Twist P3P (Persson & Nordberg, ECCV 2018) in f32: the twin of src/hypotheses/p3p.rs (f64). Functions
-// only: kernels that solve P3P name this file in their `// requires:` line. Before solving, the three model
-// points are shifted to the first one and scaled to unit RMS distance so the f32 coefficients are O(1); the pose
-// is mapped back at the end (t = s·t' − R·X1).
+// Lambda Twist P3P (Persson & Nordberg, ECCV 2018) in f32 with safeguards for single precision: the twin of
+// src/hypotheses/p3p.rs (f64, same steps). Functions only: kernels that solve P3P name this file in their
+// `// requires:` line. Steps: normalise the model points (shift to X1, unit RMS distance) so every coefficient is
+// O(1); the best-conditioned real root γ of det(D1 + γ D2), re-solved in the eigenframe of its estimate
+// (where the near-zero eigenvalues are matrix entries, not cancellations of O(1) terms); the two lines of the
+// degenerate conic D1 + γ D2, each intersected with a second conic of the pencil through an orthonormal
+// parametrisation of the line (no division by a small line coefficient); both intersections always (a clamped
+// near-zero discriminant gives the tangent point, Newton separates them); depths from the best-conditioned
+// distance equation; Newton on the three distance equations; a residual check rejects unconverged candidates
+// and duplicates are dropped. The pose is mapped back at the end (t = s·t' − R·X1).
 
 struct P3pResult {
     count: u32,
@@ -13,6 +19,15 @@ struct P3pResult {
 const P3P_MAX_COS: f32 = 0.999999;
 // Smallest sin² of the angle at X1 of a non-collinear (normalised) triplet.
 const P3P_MIN_SIN2: f32 = 1e-10;
+// Most negative eigenvalue ratio −σ2/σ1 still read as a (double) real line: rounding of a near-double line.
+const P3P_RATIO_TOL: f32 = 0.1;
+// Most negative line ∩ conic discriminant, relative to its terms, still read as a tangent point.
+const P3P_DISC_TOL: f32 = 0.1;
+// Newton steps on the distance equations, and the relative residual Σ|r| / Σa a solution must reach.
+const P3P_NEWTON_STEPS: i32 = 12;
+const P3P_MAX_RESIDUAL: f32 = 1e-4;
+// Two solutions whose depths agree within this (relative) are one.
+const P3P_SAME_DEPTH: f32 = 1e-4;
 
 fn p3p_cofactor(m: mat3x3<f32>) -> mat3x3<f32> {
     return mat3x3<f32>(cross(m[1], m[2]), cross(m[2], m[0]), cross(m[0], m[1]));
@@ -26,56 +41,132 @@ fn p3p_cbrt(x: f32) -> f32 {
     return sign(x) * pow(abs(x), 1.0 / 3.0);
 }
 
-// One real root of g³ + p2 g² + p1 g + p0, polished by Newton steps.
+fn p3p_finite(x: f32) -> bool {
+    // NaN fails both comparisons; ±inf fails the bound.
+    return abs(x) <= 3.0e38;
+}
+
+fn p3p_finite3(v: vec3<f32>) -> bool {
+    return p3p_finite(v.x) && p3p_finite(v.y) && p3p_finite(v.z);
+}
+
+// The best-conditioned real root (largest |p'|) of g³ + p2 g² + p1 g + p0: Cardano for one real root, the
+// trigonometric form for three; then Newton steps kept only while |p| decreases.
 fn p3p_cubic_root(p2: f32, p1: f32, p0: f32) -> f32 {
     let a = p1 - p2 * p2 / 3.0;
     let b = (2.0 * p2 * p2 * p2 - 9.0 * p2 * p1) / 27.0 + p0;
     let c = b * b / 4.0 + a * a * a / 27.0;
-    var g: f32;
+    var g = -p2 / 3.0;
     if c > 0.0 {
         let sc = sqrt(c);
         let hb = -0.5 * b;
         g = p3p_cbrt(hb + sc) + p3p_cbrt(hb - sc) - p2 / 3.0;
     } else if a < 0.0 {
         let arg = clamp(3.0 * b / (2.0 * a) * sqrt(-3.0 / a), -1.0, 1.0);
-        g = 2.0 * sqrt(-a / 3.0) * cos(acos(arg) / 3.0) - p2 / 3.0;
-    } else {
-        g = -p2 / 3.0;
-    }
-    for (var i = 0; i < 3; i++) {
-        let f = ((g + p2) * g + p1) * g + p0;
-        let df = (3.0 * g + 2.0 * p2) * g + p1;
-        if df != 0.0 {
-            g = g - f / df;
+        let amp = 2.0 * sqrt(-a / 3.0);
+        let th = acos(arg) / 3.0;
+        var best = -1.0;
+        for (var k = 0; k < 3; k++) {
+            let r = amp * cos(th - 2.0943951 * f32(k)) - p2 / 3.0;
+            let d = abs((3.0 * r + 2.0 * p2) * r + p1);
+            if d > best {
+                best = d;
+                g = r;
+            }
         }
+    }
+    var fg = ((g + p2) * g + p1) * g + p0;
+    for (var i = 0; i < 4; i++) {
+        let df = (3.0 * g + 2.0 * p2) * g + p1;
+        if df == 0.0 {
+            break;
+        }
+        let n = g - fg / df;
+        let fnew = ((n + p2) * n + p1) * n + p0;
+        if !(abs(fnew) < abs(fg)) {
+            break;
+        }
+        g = n;
+        fg = fnew;
     }
     return g;
 }
 
-// Eigenvector of singular symmetric m for eigenvalue s, from the first two rows of (M − sI)v = 0, v = (a1, a2, 1).
+// Unit eigenvector of symmetric m for eigenvalue s: the longest cross product of two rows of M − sI.
 fn p3p_eigvec(m: mat3x3<f32>, s: f32) -> vec3<f32> {
-    let c = s * s + m[0][0] * m[1][1] - s * (m[0][0] + m[1][1]) - m[0][1] * m[0][1];
-    let a1 = (s * m[0][2] + m[0][1] * m[1][2] - m[0][2] * m[1][1]) / c;
-    let a2 = (s * m[1][2] + m[0][1] * m[0][2] - m[0][0] * m[1][2]) / c;
-    return normalize(vec3<f32>(a1, a2, 1.0));
+    let r0 = m[0] - vec3<f32>(s, 0.0, 0.0);
+    let r1 = m[1] - vec3<f32>(0.0, s, 0.0);
+    let r2 = m[2] - vec3<f32>(0.0, 0.0, s);
+    let c01 = cross(r0, r1);
+    let c02 = cross(r0, r2);
+    let c12 = cross(r1, r2);
+    var v = c01;
+    var nv = dot(c01, c01);
+    if dot(c02, c02) > nv {
+        v = c02;
+        nv = dot(c02, c02);
+    }
+    if dot(c12, c12) > nv {
+        v = c12;
+        nv = dot(c12, c12);
+    }
+    return v * inverseSqrt(nv);
 }
 
-fn p3p_finite(x: f32) -> bool {
-    // NaN fails both comparisons; ±inf fails the bound.
-    return abs(x) <= 3.0e38;
+struct P3pEig {
+    ok: bool,
+    e0: vec3<f32>,
+    e1: vec3<f32>,
+    s1: f32,
+    s2: f32,
 }
 
-// Gauss–Newton on r_ij = (λi − λj)² + 2λiλj·c_ij − a_ij, with c_ij = 1 − y_i·y_j = ½‖y_i − y_j‖² computed without
-// cancellation (the f64 path's form λi² − 2b λiλj + λj² loses every digit in f32 when rays are close).
-fn p3p_refine(l_in: vec3<f32>, a: vec3<f32>, c: vec3<f32>) -> vec3<f32> {
+// The two non-zero eigenpairs of a singular symmetric m, largest |σ| first: σ² + p1 σ + p0 = 0 with p1 = −tr M
+// and p0 the sum of principal 2×2 minors.
+fn p3p_eig0(m: mat3x3<f32>) -> P3pEig {
+    var r: P3pEig;
+    r.ok = false;
+    let p1 = -m[0][0] - m[1][1] - m[2][2];
+    let p0 = -m[0][1] * m[0][1] - m[0][2] * m[0][2] - m[1][2] * m[1][2] + m[0][0] * (m[1][1] + m[2][2]) + m[1][1] * m[2][2];
+    let disc = p1 * p1 / 4.0 - p0;
+    if !(disc >= -1e-4 * p1 * p1) {
+        return r;
+    }
+    var s1 = -p1 / 2.0 + sqrt(max(disc, 0.0));
+    var s2 = -p1 / 2.0 - sqrt(max(disc, 0.0));
+    if abs(s1) < abs(s2) {
+        let tmp = s1;
+        s1 = s2;
+        s2 = tmp;
+    }
+    if !(abs(s1) > 0.0) {
+        return r;
+    }
+    r.e0 = p3p_eigvec(m, s1);
+    r.e1 = p3p_eigvec(m, s2);
+    r.s1 = s1;
+    r.s2 = s2;
+    r.ok = p3p_finite3(r.e0) && p3p_finite3(r.e1);
+    return r;
+}
+
+// Newton on the three distance equations r_ij = (λi − λj)² + 2λiλj·c_ij − a_ij, with c_ij = 1 − y_i·y_j =
+// ½‖y_i − y_j‖² computed without cancellation (λi² − 2b λiλj + λj² loses every digit in f32 for close rays),
+// and the closed-form inverse of the sparse Jacobian. Returns λ and Σ|r| in w.
+fn p3p_refine(l_in: vec3<f32>, a: vec3<f32>, c: vec3<f32>) -> vec4<f32> {
     var l = l_in;
-    for (var it = 0; it < 8; it++) {
+    var res = 3.0e38;
+    for (var it = 0; it < P3P_NEWTON_STEPS; it++) {
         let d12 = l.x - l.y;
         let d13 = l.x - l.z;
         let d23 = l.y - l.z;
         let r1 = d12 * d12 + 2.0 * l.x * l.y * c.x - a.x;
         let r2 = d13 * d13 + 2.0 * l.x * l.z * c.y - a.y;
         let r3 = d23 * d23 + 2.0 * l.y * l.z * c.z - a.z;
+        res = abs(r1) + abs(r2) + abs(r3);
+        if res <= 1e-7 * (a.x + a.y + a.z) {
+            break;
+        }
         let x11 = d12 + l.y * c.x;
         let x12 = -d12 + l.x * c.x;
         let x21 = d13 + l.z * c.y;
@@ -92,12 +183,17 @@ fn p3p_refine(l_in: vec3<f32>, a: vec3<f32>, c: vec3<f32>) -> vec3<f32> {
             (-x21 * x33 * r1 + x11 * x33 * r2 - x11 * x23 * r3) * h,
             (x21 * x32 * r1 - x11 * x32 * r2 - x12 * x21 * r3) * h,
         );
-        if !(p3p_finite(n.x) && p3p_finite(n.y) && p3p_finite(n.z)) {
+        if !p3p_finite3(n) {
             break;
         }
         l = n;
     }
-    return l;
+    let d12 = l.x - l.y;
+    let d13 = l.x - l.z;
+    let d23 = l.y - l.z;
+    res = abs(d12 * d12 + 2.0 * l.x * l.y * c.x - a.x) + abs(d13 * d13 + 2.0 * l.x * l.z * c.y - a.y)
+        + abs(d23 * d23 + 2.0 * l.y * l.z * c.z - a.z);
+    return vec4<f32>(l, res);
 }
 
 // All poses with λ_i·y_i = R·x_i + t, λ_i > 0 (at most 4); y_i are normalised here.
@@ -105,7 +201,7 @@ fn p3p_solve(y0_in: vec3<f32>, y1_in: vec3<f32>, y2_in: vec3<f32>, x0: vec3<f32>
     var res: P3pResult;
     res.count = 0u;
     let ny = vec3<f32>(length(y0_in), length(y1_in), length(y2_in));
-    if !(min(ny.x, min(ny.y, ny.z)) > 0.0) || !(p3p_finite(ny.x) && p3p_finite(ny.y) && p3p_finite(ny.z)) {
+    if !(min(ny.x, min(ny.y, ny.z)) > 0.0) || !p3p_finite3(ny) || !p3p_finite3(x0 + x1 + x2) {
         return res;
     }
     let y0 = y0_in / ny.x;
@@ -122,9 +218,9 @@ fn p3p_solve(y0_in: vec3<f32>, y1_in: vec3<f32>, y2_in: vec3<f32>, x0: vec3<f32>
     let scale = sqrt(ms);
     let d12 = e12 / scale;
     let d13 = e13 / scale;
+    let d23 = e23 / scale;
     let a12 = dot(d12, d12);
     let a13 = dot(d13, d13);
-    let d23 = e23 / scale;
     let a23 = dot(d23, d23);
     let b12 = dot(y0, y1);
     let b13 = dot(y0, y2);
@@ -146,121 +242,145 @@ fn p3p_solve(y0_in: vec3<f32>, y1_in: vec3<f32>, y2_in: vec3<f32>, x0: vec3<f32>
         vec3<f32>(0.0, -a13, a13 * b23),
         vec3<f32>(-a23 * b13, a13 * b23, a23 - a13),
     );
-    let cof1 = p3p_cofactor(d1);
-    let cof2 = p3p_cofactor(d2);
     // det D1 = −a12 a23 (a23 s12 − a12 s23), det D2 = −a13 a23 (a23 s13 − a13 s23) with s_ij = 1 − b_ij² =
     // c_ij (2 − c_ij), c_ij = ½‖y_i − y_j‖²: no cancellation for close rays.
     let g01 = y0 - y1;
     let g02 = y0 - y2;
     let g12 = y1 - y2;
-    let cc = 0.5 * vec3<f32>(dot(g01, g01), dot(g02, g02), dot(g12, g12));
-    let sv = cc * (vec3<f32>(2.0) - cc);
+    let cv = 0.5 * vec3<f32>(dot(g01, g01), dot(g02, g02), dot(g12, g12));
+    let sv = cv * (vec3<f32>(2.0) - cv);
     let c3 = -a13 * a23 * (a23 * sv.y - a13 * sv.z);
-    let c2 = p3p_sum_mul(d1, cof2);
-    let c1 = p3p_sum_mul(d2, cof1);
+    let c2 = p3p_sum_mul(d1, p3p_cofactor(d2));
+    let c1 = p3p_sum_mul(d2, p3p_cofactor(d1));
     let c0 = -a12 * a23 * (a23 * sv.x - a12 * sv.z);
     if !(abs(c3) > 0.0) {
         return res;
     }
-    let gamma = p3p_cubic_root(c2 / c3, c1 / c3, c0 / c3);
+    var gamma = p3p_cubic_root(c2 / c3, c1 / c3, c0 / c3);
     if !p3p_finite(gamma) {
         return res;
     }
-    let m = d1 + gamma * d2;
-    // Eigenvalues of the two non-zero eigenvalues: σ² + p1 σ + p0 = 0.
-    let p1 = -m[0][0] - m[1][1] - m[2][2];
-    let p0 = -m[0][1] * m[0][1] - m[0][2] * m[0][2] - m[1][2] * m[1][2] + m[0][0] * (m[1][1] + m[2][2]) + m[1][1] * m[2][2];
-    let disc_e = p1 * p1 / 4.0 - p0;
-    if !(disc_e >= -1e-4 * p1 * p1) {
+    // Re-solve det(D1 + γ D2) = 0 in the eigenframe F of the current estimate (four times, the frame following γ).
+    var fr = mat3x3<f32>(vec3<f32>(1.0, 0.0, 0.0), vec3<f32>(0.0, 1.0, 0.0), vec3<f32>(0.0, 0.0, 1.0));
+    var eg = p3p_eig0(d1 + gamma * d2);
+    for (var outer = 0; outer < 4; outer++) {
+        if !eg.ok {
+            return res;
+        }
+        let f0 = fr * eg.e0;
+        let f1 = normalize(fr * eg.e1 - dot(fr * eg.e1, f0) * f0);
+        fr = mat3x3<f32>(f0, f1, cross(f0, f1));
+        let ad1 = transpose(fr) * d1 * fr;
+        let ad2 = transpose(fr) * d2 * fr;
+        var fg = determinant(ad1 + gamma * ad2);
+        for (var it = 0; it < 2; it++) {
+            let dfg = p3p_sum_mul(p3p_cofactor(ad1 + gamma * ad2), ad2);
+            if dfg == 0.0 {
+                break;
+            }
+            let ng = gamma - fg / dfg;
+            let nf = determinant(ad1 + ng * ad2);
+            if !(abs(nf) < abs(fg)) {
+                break;
+            }
+            gamma = ng;
+            fg = nf;
+        }
+        eg = p3p_eig0(ad1 + gamma * ad2);
+    }
+    if !eg.ok {
         return res;
     }
-    var s1 = -p1 / 2.0 + sqrt(max(disc_e, 0.0));
-    var s2 = -p1 / 2.0 - sqrt(max(disc_e, 0.0));
-    if abs(s1) < abs(s2) {
-        let tmp = s1;
-        s1 = s2;
-        s2 = tmp;
-    }
-    if s1 == 0.0 {
-        return res;
-    }
-    let e0 = p3p_eigvec(m, s1);
-    let e1 = p3p_eigvec(m, s2);
-    if !(p3p_finite(e0.x + e0.y + e0.z) && p3p_finite(e1.x + e1.y + e1.z)) {
-        return res;
-    }
-    let ratio = -s2 / s1;
-    if !(ratio >= -1e-3) {
+    let e0 = fr * eg.e0;
+    let e1 = fr * eg.e1;
+    let ratio = -eg.s2 / eg.s1;
+    if !(ratio >= -P3P_RATIO_TOL) {
         return res;
     }
     let s0 = sqrt(max(ratio, 0.0));
+    // The second conic: the pencil member farther from D0 = D1 + γ D2.
+    var k = d2;
+    if abs(gamma) * sqrt(p3p_sum_mul(d2, d2)) > sqrt(p3p_sum_mul(d1, d1)) {
+        k = d1;
+    }
     // XX⁻¹ for XX = [d12 d13 nx] (columns): rows of the inverse are cross products over det.
     let detx = dot(d12, cross(d13, nx));
     let xx_inv = transpose(mat3x3<f32>(cross(d13, nx), cross(nx, d12), cross(d12, d13))) * (1.0 / detx);
     let av = vec3<f32>(a12, a13, a23);
-    let e01 = y0 - y1;
-    let e02 = y0 - y2;
-    let e12y = y1 - y2;
-    let cv = 0.5 * vec3<f32>(dot(e01, e01), dot(e02, e02), dot(e12y, e12y));
-    for (var si = 0; si < 2; si++) {
+    var lams: array<vec3<f32>, 4>;
+    var n_lines = 2;
+    if s0 == 0.0 {
+        n_lines = 1;
+    }
+    for (var si = 0; si < n_lines; si++) {
         let s = select(-s0, s0, si == 0);
-        let u = e0 - s * e1;
-        let solve_l2 = abs(u.x) < abs(u.y);
-        var w0: f32;
-        var w1: f32;
-        var qa: f32;
-        var qb: f32;
-        var qc: f32;
-        if solve_l2 {
-            if u.y == 0.0 {
-                continue;
-            }
-            w0 = -u.x / u.y;
-            w1 = -u.z / u.y;
-            qa = -a13 * w1 * w1 + 2.0 * a13 * b23 * w1 - a13 + a23;
-            qb = 2.0 * a13 * b23 * w0 - 2.0 * a23 * b13 - 2.0 * a13 * w0 * w1;
-            qc = -a13 * w0 * w0 + a23;
-        } else {
-            if u.x == 0.0 {
-                continue;
-            }
-            w0 = -u.y / u.x;
-            w1 = -u.z / u.x;
-            qa = (a13 - a12) * w1 * w1 + 2.0 * a12 * b13 * w1 - a12;
-            qb = -2.0 * a13 * b12 * w1 + 2.0 * a12 * b13 * w0 - 2.0 * w0 * w1 * (a12 - a13);
-            qc = (a13 - a12) * w0 * w0 - 2.0 * a13 * b12 * w0 + a13;
+        // The line u·λ = 0, parametrised as λ ∝ t·p + q with p, q orthonormal and orthogonal to u.
+        let u = normalize(e0 - s * e1);
+        var axis = vec3<f32>(1.0, 0.0, 0.0);
+        if abs(u.y) <= abs(u.x) && abs(u.y) <= abs(u.z) {
+            axis = vec3<f32>(0.0, 1.0, 0.0);
+        } else if abs(u.z) <= abs(u.x) && abs(u.z) <= abs(u.y) {
+            axis = vec3<f32>(0.0, 0.0, 1.0);
         }
-        let disc = qb * qb - 4.0 * qa * qc;
-        let tol = 1e-4 * (qb * qb + abs(4.0 * qa * qc));
-        if !(disc >= -tol) {
+        let p = normalize(cross(u, axis));
+        let q = cross(u, p);
+        // (t p + q)ᵀ K (t p + q) = A t² + 2B t + C = 0.
+        let qa = dot(p, k * p);
+        let qb = dot(p, k * q);
+        let qc = dot(q, k * q);
+        let disc = qb * qb - qa * qc;
+        if !(disc >= -P3P_DISC_TOL * (qb * qb + abs(qa * qc))) {
             continue;
         }
-        let sq = sqrt(max(disc, 0.0));
-        let tau1 = select(2.0 * qc / (-qb + sq), 2.0 * qc / (-qb - sq), qb > 0.0);
-        var n_tau = 2;
-        if disc < tol {
-            n_tau = 1;
+        let r1 = -(qb + select(-1.0, 1.0, qb >= 0.0) * sqrt(max(disc, 0.0)));
+        if r1 == 0.0 {
+            continue;
         }
-        for (var ti = 0; ti < n_tau; ti++) {
-            let tau = select(qc / (qa * tau1), tau1, ti == 0);
-            if !(tau > 0.0) || !p3p_finite(tau) {
-                continue;
-            }
-            var l: vec3<f32>;
-            if solve_l2 {
-                let l1 = sqrt(a13 / (tau * (tau - 2.0 * b13) + 1.0));
-                let l3 = tau * l1;
-                l = vec3<f32>(l1, w0 * l1 + w1 * l3, l3);
+        for (var ti = 0; ti < 2; ti++) {
+            // Roots t = r1/A, C/r1 (or, when |C| > |A|, 1/t = r1/C, A/r1) without cancellation.
+            var d: vec3<f32>;
+            if abs(qa) >= abs(qc) {
+                d = select(qc / r1, r1 / qa, ti == 0) * p + q;
             } else {
-                let l2 = sqrt(a23 / (tau * (tau - 2.0 * b23) + 1.0));
-                let l3 = tau * l2;
-                l = vec3<f32>(w0 * l2 + w1 * l3, l2, l3);
+                d = p + select(qa / r1, r1 / qc, ti == 0) * q;
             }
-            if !(l.x >= 0.0 && l.y >= 0.0 && l.z >= 0.0) || !p3p_finite(l.x + l.y + l.z) {
+            if !p3p_finite3(d) {
                 continue;
             }
-            l = p3p_refine(l, av, cv);
-            if !(l.x > 0.0 && l.y > 0.0 && l.z > 0.0) {
+            // Depth scale from the distance equation with the largest a_ij.
+            var qd = (d.x - d.y) * (d.x - d.y) + 2.0 * d.x * d.y * cv.x;
+            var ad = a12;
+            if a13 > ad {
+                qd = (d.x - d.z) * (d.x - d.z) + 2.0 * d.x * d.z * cv.y;
+                ad = a13;
+            }
+            if a23 > ad {
+                qd = (d.y - d.z) * (d.y - d.z) + 2.0 * d.y * d.z * cv.z;
+                ad = a23;
+            }
+            if !(qd > 0.0) {
+                continue;
+            }
+            var l = d * sqrt(ad / qd);
+            if l.x + l.y + l.z < 0.0 {
+                l = -l;
+            }
+            if !(l.x >= 0.0 && l.y >= 0.0 && l.z >= 0.0) || !p3p_finite3(l) {
+                continue;
+            }
+            let lr = p3p_refine(l, av, cv);
+            l = lr.xyz;
+            if !(l.x > 0.0 && l.y > 0.0 && l.z > 0.0) || !(lr.w <= P3P_MAX_RESIDUAL * (a12 + a13 + a23)) {
+                continue;
+            }
+            var dup = false;
+            for (var j = 0u; j < res.count; j++) {
+                let dl = abs(lams[j] - l);
+                if max(dl.x, max(dl.y, dl.z)) <= P3P_SAME_DEPTH * max(l.x, max(l.y, l.z)) {
+                    dup = true;
+                }
+            }
+            if dup || res.count >= 4u {
                 continue;
             }
             let v1 = y0 * l.x - y1 * l.y;
@@ -268,8 +388,8 @@ fn p3p_solve(y0_in: vec3<f32>, y1_in: vec3<f32>, y2_in: vec3<f32>, x0: vec3<f32>
             let r = mat3x3<f32>(v1, v2, cross(v1, v2)) * xx_inv;
             // Back to the caller's units: t = s·t' − R·x0 with t' = λ1'·y0 (the shifted x0 is the origin).
             let t = scale * (y0 * l.x) - r * x0;
-            let chk = r[0] + r[1] + r[2] + t;
-            if res.count < 4u && p3p_finite(chk.x + chk.y + chk.z) {
+            if p3p_finite3(r[0] + r[1] + r[2] + t) {
+                lams[res.count] = l;
                 res.r[res.count] = r;
                 res.t[res.count] = t;
                 res.count += 1u;

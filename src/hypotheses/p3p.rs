@@ -1,31 +1,55 @@
 //! P3P: three bearing ↔ model-point correspondences → up to four camera poses, solved with **Lambda Twist**
-//! (Persson & Nordberg, ECCV 2018, Algorithm 1). The CPU path here is f64 with PoseLib's calling convention
-//! (slices in, caller-owned `Vec<Pose>` cleared and filled, count returned, degenerate input → 0 solutions); the
-//! GPU path (shaders/hypotheses/p3p.wgsl, dispatched by [`solve_gpu`]) is the same algorithm in f32 with a fixed
-//! four-slot output per triplet plus a count.
+//! (Persson & Nordberg, ECCV 2018, Algorithm 1) plus safeguards that single precision needs. The CPU path here
+//! is f64 with PoseLib's calling convention (slices in, caller-owned `Vec<Pose>` cleared and filled, count
+//! returned, degenerate input → 0 solutions); the GPU path (shaders/hypotheses/p3p.wgsl, dispatched by
+//! [`solve_gpu`]) is the same algorithm step by step in f32 with a fixed four-slot output per triplet plus a count.
 //!
 //! Equations solved: for unit bearings y_i and unknown depths λ_i > 0 with x_cam = λ_i·y_i = R·X_i + t,
 //! ‖λ_i y_i − λ_j y_j‖² = ‖X_i − X_j‖², i.e. λ_i² − 2 b_ij λ_i λ_j + λ_j² = a_ij with b_ij = y_i·y_j and
 //! a_ij = ‖X_i − X_j‖². Two of the three quadrics, written as 3×3 symmetric matrices D1, D2 in (λ1, λ2, λ3),
 //! define a pencil D1 + γ·D2; a real root γ of the cubic det(D1 + γ D2) = 0 gives a degenerate conic that splits
-//! into two planes through the origin (its eigen-decomposition with one known zero eigenvalue); each plane gives a
-//! quadratic in τ = λ3/λ2 (or λ3/λ1), whose positive roots give λ. Five Gauss–Newton steps on the three
-//! original equations polish λ, and R follows from the two difference vectors and their cross product.
+//! into two planes through the origin (its eigen-decomposition with one known zero eigenvalue); each plane cut
+//! with a second conic of the pencil gives the depth directions, the distance equations their scale, and Newton
+//! steps on the three original equations polish λ; R follows from the two difference vectors and their cross
+//! product.
+//!
+//! The safeguards (why f32 needed them, measured on 100 000 random problems in tests/it/p3p.rs): the model points
+//! are normalised (shift to X1, unit RMS distance); γ is the best-conditioned real root (largest |p'(γ)|), and is
+//! re-solved in the eigenframe of its estimate, because when D1 + γ D2 is close to rank 1 the root is
+//! ill-conditioned in the expanded cubic (p'(γ) = σ1·σ2·(e3ᵀ D2 e3) is small) while in that frame the small
+//! eigenvalues are plain matrix entries; the eigenvectors are the longest cross product of two rows of M − σI
+//! (no division by a component that can vanish); each line is parametrised orthonormally (no division by its
+//! smallest coefficient); both intersections are always tried (a clamped discriminant gives the tangent point);
+//! Newton uses the cancellation-free c_ij = 1 − b_ij = ½‖y_i − y_j‖²; a residual check drops unconverged
+//! candidates and duplicates are merged.
 
 // `!(x > 0.0)` is deliberate throughout: it also rejects NaN, which `x <= 0.0` would let through.
 #![allow(clippy::neg_cmp_op_on_partial_ord, clippy::nonminimal_bool)]
 
+use crate::gpu::launch::dispatch;
 use crate::gpu::pipeline::Binding;
 use crate::gpu::split::workgroup_grid;
 use crate::gpu::{GpuBuffer, GpuContext};
 use crate::{Error, Pose, Result};
 use nalgebra::{Matrix3, Vector3};
-use wgpu::util::DeviceExt;
 
 /// Largest |cos| between two bearings still treated as distinct (closer rays make the triplet degenerate).
 const MAX_BEARING_COS: f64 = 1.0 - 1e-12;
 /// Smallest ‖(X1−X2)×(X1−X3)‖² / (a12·a13) of a non-collinear triplet (sin² of the angle at X1).
 const MIN_SIN2_COLLINEAR: f64 = 1e-14;
+/// Most negative eigenvalue ratio −σ2/σ1 still read as a (double) real line (as the f32 kernel).
+const RATIO_TOL: f64 = 0.1;
+/// Most negative line ∩ conic discriminant, relative to its terms, still read as a tangent point.
+const DISC_TOL: f64 = 0.1;
+/// Newton steps on the distance equations.
+const NEWTON_STEPS: usize = 12;
+/// Relative residual Σ|r| / Σa below which Newton stops, and the one a solution must reach (f32: 1e-7, 1e-4).
+const NEWTON_STOP: f64 = 1e-15;
+const MAX_RESIDUAL: f64 = 1e-8;
+/// Two solutions whose depths agree within this (relative) are one.
+const SAME_DEPTH: f64 = 1e-4;
+/// Eigenframe re-solves of γ (each of two safeguarded Newton steps).
+const FRAME_PASSES: usize = 4;
 
 /// Solves P3P from the first three correspondences of `bearings` (unit vectors in the camera frame; they are
 /// normalised again here) and `points` (model frame): every pose with λ_i·bearing_i = R·point_i + t, λ_i > 0 is
@@ -45,7 +69,13 @@ pub fn p3p(bearings: &[Vector3<f64>], points: &[Vector3<f64>], out: &mut Vec<Pos
         y[i] = bearings[i] / n;
     }
     let x = [points[0], points[1], points[2]];
-    let (d12, d13, d23) = (x[0] - x[1], x[0] - x[2], x[1] - x[2]);
+    // Normalised model points: shifted to x0, unit RMS pairwise distance.
+    let ms = ((x[0] - x[1]).norm_squared() + (x[0] - x[2]).norm_squared() + (x[1] - x[2]).norm_squared()) / 3.0;
+    if !(ms > 0.0 && ms.is_finite()) {
+        return 0;
+    }
+    let scale = ms.sqrt();
+    let (d12, d13, d23) = ((x[0] - x[1]) / scale, (x[0] - x[2]) / scale, (x[1] - x[2]) / scale);
     let (a12, a13, a23) = (d12.norm_squared(), d13.norm_squared(), d23.norm_squared());
     let (b12, b13, b23) = (y[0].dot(&y[1]), y[0].dot(&y[2]), y[1].dot(&y[2]));
     if [b12, b13, b23].iter().any(|b| b.abs() > MAX_BEARING_COS) {
@@ -58,93 +88,123 @@ pub fn p3p(bearings: &[Vector3<f64>], points: &[Vector3<f64>], out: &mut Vec<Pos
     // The two quadrics (λ1²−2b12λ1λ2+λ2²=a12 combined with the others) as matrices: λᵀ D1 λ = 0, λᵀ D2 λ = 0.
     let d1 = Matrix3::new(a23, -a23 * b12, 0.0, -a23 * b12, a23 - a12, a12 * b23, 0.0, a12 * b23, -a12);
     let d2 = Matrix3::new(a23, 0.0, -a23 * b13, 0.0, -a13, a13 * b23, -a23 * b13, a13 * b23, a23 - a13);
-    let (cof1, cof2) = (cofactor(&d1), cofactor(&d2));
+    // c_ij = 1 − b_ij = ½‖y_i − y_j‖² and s_ij = 1 − b_ij² = c_ij (2 − c_ij), without cancellation.
+    let c =
+        [(y[0] - y[1]).norm_squared() / 2.0, (y[0] - y[2]).norm_squared() / 2.0, (y[1] - y[2]).norm_squared() / 2.0];
+    let sv = c.map(|c| c * (2.0 - c));
     // det(D1 + γ D2) = c3 γ³ + c2 γ² + c1 γ + c0 (Jacobi's formula for the middle terms).
-    let c3 = d2.determinant();
-    let c2 = d1.component_mul(&cof2).sum();
-    let c1 = d2.component_mul(&cof1).sum();
-    let c0 = d1.determinant();
+    let c3 = -a13 * a23 * (a23 * sv[1] - a13 * sv[2]);
+    let c2 = d1.component_mul(&cofactor(&d2)).sum();
+    let c1 = d2.component_mul(&cofactor(&d1)).sum();
+    let c0 = -a12 * a23 * (a23 * sv[0] - a12 * sv[2]);
     if !(c3.abs() > 0.0) {
         return 0;
     }
-    let Some(gamma) = cubic_real_root(c2 / c3, c1 / c3, c0 / c3) else { return 0 };
-    let d0 = d1 + d2 * gamma;
-    let Some((e0, e1, sig1, sig2)) = eig_known_zero(&d0) else { return 0 };
-    let ratio = -sig2 / sig1;
-    if !(ratio >= -1e-12) {
+    let Some(mut gamma) = cubic_real_root(c2 / c3, c1 / c3, c0 / c3) else { return 0 };
+    // Re-solve det(D1 + γ D2) = 0 in the eigenframe F of the current estimate, the frame following γ.
+    let mut frame = Matrix3::identity();
+    let Some(mut eig) = eig_known_zero(&(d1 + d2 * gamma)) else { return 0 };
+    for _ in 0..FRAME_PASSES {
+        let f0 = frame * eig.0;
+        let f1e = frame * eig.1;
+        let f1 = (f1e - f0 * f1e.dot(&f0)).normalize();
+        frame = Matrix3::from_columns(&[f0, f1, f0.cross(&f1)]);
+        let (ad1, ad2) = (frame.transpose() * d1 * frame, frame.transpose() * d2 * frame);
+        let mut fg = (ad1 + ad2 * gamma).determinant();
+        for _ in 0..2 {
+            let dfg = cofactor(&(ad1 + ad2 * gamma)).component_mul(&ad2).sum();
+            if dfg == 0.0 {
+                break;
+            }
+            let ng = gamma - fg / dfg;
+            let nf = (ad1 + ad2 * ng).determinant();
+            if !(nf.abs() < fg.abs()) {
+                break;
+            }
+            (gamma, fg) = (ng, nf);
+        }
+        let Some(e) = eig_known_zero(&(ad1 + ad2 * gamma)) else { return 0 };
+        eig = e;
+    }
+    let (e0, e1) = (frame * eig.0, frame * eig.1);
+    let ratio = -eig.3 / eig.2;
+    if !(ratio >= -RATIO_TOL) {
         return 0;
     }
     let s0 = ratio.max(0.0).sqrt();
+    // The second conic: the pencil member farther from D0 = D1 + γ D2.
+    let k = if gamma.abs() * d2.norm() > d1.norm() { d1 } else { d2 };
     let xx = Matrix3::from_columns(&[d12, d13, n_x]);
     let Some(xx_inv) = xx.try_inverse() else { return 0 };
-    let emit = |l: [f64; 3], out: &mut Vec<Pose>| {
-        let mut l = l;
-        refine_lambda(&mut l, [a12, a13, a23], [b12, b13, b23]);
-        if !(l[0] > 0.0 && l[1] > 0.0 && l[2] > 0.0) {
-            return;
-        }
-        let v1 = y[0] * l[0] - y[1] * l[1];
-        let v2 = y[0] * l[0] - y[2] * l[2];
-        let yy = Matrix3::from_columns(&[v1, v2, v1.cross(&v2)]);
-        let r = yy * xx_inv;
-        let t = y[0] * l[0] - r * x[0];
-        if r.iter().chain(t.iter()).all(|v| v.is_finite()) && out.len() < 4 {
-            out.push(Pose::new(r, t));
-        }
-    };
-    const TOL_DOUBLE_ROOT: f64 = 1e-12;
-    for s in [s0, -s0] {
-        // The plane [u1 u2 u3]·λ = 0 of one of the two lines of the degenerate conic.
-        let u = e0 - e1 * s;
-        // Solve for whichever of λ1, λ2 has the larger coefficient (u1 = u2 = 0 is degenerate).
-        let solve_l2 = u[0].abs() < u[1].abs();
-        let (w0, w1, a, b, c) = if solve_l2 {
-            if u[1] == 0.0 {
-                continue;
-            }
-            // λ2 = w0 λ1 + w1 λ3, τ = λ3/λ1.
-            let (w0, w1) = (-u[0] / u[1], -u[2] / u[1]);
-            let a = -a13 * w1 * w1 + 2.0 * a13 * b23 * w1 - a13 + a23;
-            let b = 2.0 * a13 * b23 * w0 - 2.0 * a23 * b13 - 2.0 * a13 * w0 * w1;
-            let c = -a13 * w0 * w0 + a23;
-            (w0, w1, a, b, c)
+    let a = [a12, a13, a23];
+    let mut lams: Vec<Vector3<f64>> = Vec::with_capacity(4);
+    let lines: &[f64] = if s0 == 0.0 { &[0.0] } else { &[s0, -s0] };
+    for &s in lines {
+        // The line u·λ = 0, parametrised as λ ∝ t·p + q with p, q orthonormal and orthogonal to u.
+        let u = (e0 - e1 * s).normalize();
+        let axis = if u.y.abs() <= u.x.abs() && u.y.abs() <= u.z.abs() {
+            Vector3::y()
+        } else if u.z.abs() <= u.x.abs() && u.z.abs() <= u.y.abs() {
+            Vector3::z()
         } else {
-            if u[0] == 0.0 {
-                continue;
-            }
-            // λ1 = w0 λ2 + w1 λ3, τ = λ3/λ2.
-            let (w0, w1) = (-u[1] / u[0], -u[2] / u[0]);
-            let a = (a13 - a12) * w1 * w1 + 2.0 * a12 * b13 * w1 - a12;
-            let b = -2.0 * a13 * b12 * w1 + 2.0 * a12 * b13 * w0 - 2.0 * w0 * w1 * (a12 - a13);
-            let c = (a13 - a12) * w0 * w0 - 2.0 * a13 * b12 * w0 + a13;
-            (w0, w1, a, b, c)
+            Vector3::x()
         };
-        let disc = b * b - 4.0 * a * c;
-        if !(disc >= -TOL_DOUBLE_ROOT) {
+        let p = u.cross(&axis).normalize();
+        let q = u.cross(&p);
+        // (t p + q)ᵀ K (t p + q) = A t² + 2B t + C = 0.
+        let (qa, qb, qc) = (p.dot(&(k * p)), p.dot(&(k * q)), q.dot(&(k * q)));
+        let disc = qb * qb - qa * qc;
+        if !(disc >= -DISC_TOL * (qb * qb + (qa * qc).abs())) {
             continue;
         }
-        let sq = disc.max(0.0).sqrt();
-        // Numerically stable pair of roots: τ1 = 2c / (−b ∓ √disc), τ2 = c / (a τ1).
-        let tau1 = if b > 0.0 { 2.0 * c / (-b - sq) } else { 2.0 * c / (-b + sq) };
-        let taus = if disc < TOL_DOUBLE_ROOT { [tau1, f64::NAN] } else { [tau1, c / (a * tau1)] };
-        for tau in taus {
-            if !(tau > 0.0) {
+        let r1 = -(qb + if qb >= 0.0 { 1.0 } else { -1.0 } * disc.max(0.0).sqrt());
+        if r1 == 0.0 {
+            continue;
+        }
+        // Roots t = r1/A, C/r1 (or, when |C| > |A|, 1/t = r1/C, A/r1) without cancellation.
+        let dirs = if qa.abs() >= qc.abs() {
+            [p * (r1 / qa) + q, p * (qc / r1) + q]
+        } else {
+            [p + q * (r1 / qc), p + q * (qa / r1)]
+        };
+        for d in dirs {
+            if !d.iter().all(|v| v.is_finite()) {
                 continue;
             }
-            if solve_l2 {
-                let l1 = (a13 / (tau * (tau - 2.0 * b13) + 1.0)).sqrt();
-                let l3 = tau * l1;
-                let l2 = w0 * l1 + w1 * l3;
-                if l2 >= 0.0 && l1.is_finite() {
-                    emit([l1, l2, l3], out);
-                }
+            // Depth scale from the distance equation with the largest a_ij.
+            let pair = |i: usize, j: usize, c: f64| (d[i] - d[j]).powi(2) + 2.0 * d[i] * d[j] * c;
+            let (qd, ad) = if a23 > a12 && a23 > a13 {
+                (pair(1, 2, c[2]), a23)
+            } else if a13 > a12 {
+                (pair(0, 2, c[1]), a13)
             } else {
-                let l2 = (a23 / (tau * (tau - 2.0 * b23) + 1.0)).sqrt();
-                let l3 = tau * l2;
-                let l1 = w0 * l2 + w1 * l3;
-                if l1 >= 0.0 && l2.is_finite() {
-                    emit([l1, l2, l3], out);
-                }
+                (pair(0, 1, c[0]), a12)
+            };
+            if !(qd > 0.0) {
+                continue;
+            }
+            let mut l = d * (ad / qd).sqrt();
+            if l.sum() < 0.0 {
+                l = -l;
+            }
+            if !(l.iter().all(|v| *v >= 0.0 && v.is_finite())) {
+                continue;
+            }
+            let (l, res) = refine_lambda(l, a, c);
+            if !(l.iter().all(|v| *v > 0.0)) || !(res <= MAX_RESIDUAL * (a12 + a13 + a23)) {
+                continue;
+            }
+            if lams.iter().any(|o| (o - l).amax() <= SAME_DEPTH * l.amax()) || out.len() >= 4 {
+                continue;
+            }
+            let v1 = y[0] * l[0] - y[1] * l[1];
+            let v2 = y[0] * l[0] - y[2] * l[2];
+            let r = Matrix3::from_columns(&[v1, v2, v1.cross(&v2)]) * xx_inv;
+            // Back to the caller's units: t = s·t' − R·x0 with t' = λ1'·y0 (the shifted x0 is the origin).
+            let t = y[0] * (l[0] * scale) - r * x[0];
+            if r.iter().chain(t.iter()).all(|v| v.is_finite()) {
+                lams.push(l);
+                out.push(Pose::new(r, t));
             }
         }
     }
@@ -157,97 +217,116 @@ fn cofactor(m: &Matrix3<f64>) -> Matrix3<f64> {
     Matrix3::from_columns(&[c1.cross(&c2), c2.cross(&c0), c0.cross(&c1)])
 }
 
-/// One real root of γ³ + p2 γ² + p1 γ + p0 (Cardano when there is one real root, the largest trigonometric root
-/// otherwise), polished by two Newton steps.
+/// The best-conditioned real root (largest |p'|) of γ³ + p2 γ² + p1 γ + p0: Cardano for one real root, the
+/// trigonometric form for three; then up to four Newton steps, each kept only if |p| decreases.
 fn cubic_real_root(p2: f64, p1: f64, p0: f64) -> Option<f64> {
     let a = p1 - p2 * p2 / 3.0;
     let b = (2.0 * p2 * p2 * p2 - 9.0 * p2 * p1) / 27.0 + p0;
     let c = b * b / 4.0 + a * a * a / 27.0;
+    let dp = |g: f64| (3.0 * g + 2.0 * p2) * g + p1;
     let mut g = if c > 0.0 {
         let c = c.sqrt();
         let hb = -0.5 * b;
         (hb + c).cbrt() + (hb - c).cbrt() - p2 / 3.0
     } else if a < 0.0 {
         let arg = (3.0 * b / (2.0 * a) * (-3.0 / a).sqrt()).clamp(-1.0, 1.0);
-        2.0 * (-a / 3.0).sqrt() * (arg.acos() / 3.0).cos() - p2 / 3.0
+        let (amp, th) = (2.0 * (-a / 3.0).sqrt(), arg.acos() / 3.0);
+        (0..3)
+            .map(|k| amp * (th - 2.0943951023931953 * k as f64).cos() - p2 / 3.0)
+            .fold((f64::NAN, -1.0), |best, r| if dp(r).abs() > best.1 { (r, dp(r).abs()) } else { best })
+            .0
     } else {
         -p2 / 3.0 // triple root
     };
-    for _ in 0..2 {
-        let f = ((g + p2) * g + p1) * g + p0;
-        let df = (3.0 * g + 2.0 * p2) * g + p1;
-        if df != 0.0 {
-            let step = f / df;
-            if step.is_finite() {
-                g -= step;
-            }
+    let f = |g: f64| ((g + p2) * g + p1) * g + p0;
+    let mut fg = f(g);
+    for _ in 0..4 {
+        let df = dp(g);
+        if df == 0.0 {
+            break;
         }
+        let n = g - fg / df;
+        let fnew = f(n);
+        if !(fnew.abs() < fg.abs()) {
+            break;
+        }
+        (g, fg) = (n, fnew);
     }
     g.is_finite().then_some(g)
 }
 
-/// Eigenvectors of the two non-zero eigenvalues of a symmetric 3×3 `m` known to be singular, largest |σ| first:
-/// σ² + p1 σ + p0 = 0 with p1 = −tr M and p0 the sum of principal 2×2 minors; eigenvectors from the first two
-/// rows of (M − σ I)·v = 0 with v = (a1, a2, 1). None when the eigenvalues are complex or an eigenvector is
-/// undefined.
+/// Eigenpairs of the two non-zero eigenvalues of a symmetric 3×3 `m` known to be singular, largest |σ| first:
+/// σ² + p1 σ + p0 = 0 with p1 = −tr M and p0 the sum of principal 2×2 minors; each eigenvector is the longest
+/// cross product of two rows of M − σI. None when the eigenvalues are complex or an eigenvector is undefined.
 fn eig_known_zero(m: &Matrix3<f64>) -> Option<(Vector3<f64>, Vector3<f64>, f64, f64)> {
     let p1 = -m[(0, 0)] - m[(1, 1)] - m[(2, 2)];
     let p0 = -m[(0, 1)] * m[(0, 1)] - m[(0, 2)] * m[(0, 2)] - m[(1, 2)] * m[(1, 2)]
         + m[(0, 0)] * (m[(1, 1)] + m[(2, 2)])
         + m[(1, 1)] * m[(2, 2)];
     let disc2 = p1 * p1 / 4.0 - p0;
-    if !(disc2 >= 0.0) {
+    if !(disc2 >= -1e-4 * p1 * p1) {
         return None;
     }
-    let disc = disc2.sqrt();
+    let disc = disc2.max(0.0).sqrt();
     let (mut s1, mut s2) = (-p1 / 2.0 + disc, -p1 / 2.0 - disc);
     if s1.abs() < s2.abs() {
         std::mem::swap(&mut s1, &mut s2);
     }
-    if s1 == 0.0 {
+    if !(s1.abs() > 0.0) {
         return None;
     }
     let vec_for = |s: f64| -> Option<Vector3<f64>> {
-        let c = s * s + m[(0, 0)] * m[(1, 1)] - s * (m[(0, 0)] + m[(1, 1)]) - m[(0, 1)] * m[(0, 1)];
-        let a1 = (s * m[(0, 2)] + m[(0, 1)] * m[(1, 2)] - m[(0, 2)] * m[(1, 1)]) / c;
-        let a2 = (s * m[(1, 2)] + m[(0, 1)] * m[(0, 2)] - m[(0, 0)] * m[(1, 2)]) / c;
-        let n = 1.0 / (1.0 + a1 * a1 + a2 * a2).sqrt();
-        let v = Vector3::new(a1 * n, a2 * n, n);
+        let r = m - Matrix3::identity() * s;
+        let (r0, r1, r2) = (r.row(0).transpose(), r.row(1).transpose(), r.row(2).transpose());
+        let v = [r0.cross(&r1), r0.cross(&r2), r1.cross(&r2)]
+            .into_iter()
+            .fold(Vector3::zeros(), |b: Vector3<f64>, v| if v.norm_squared() > b.norm_squared() { v } else { b });
+        let v = v / v.norm();
         v.iter().all(|x| x.is_finite()).then_some(v)
     };
     Some((vec_for(s1)?, vec_for(s2)?, s1, s2))
 }
 
-/// Five Gauss–Newton steps on the three distance equations r_ij = λ_i² − 2 b_ij λ_i λ_j + λ_j² − a_ij, with the
-/// closed-form inverse of their sparse Jacobian; stops early once Σ|r| < 1e-10·(a12 + a13 + a23).
-fn refine_lambda(l: &mut [f64; 3], a: [f64; 3], b: [f64; 3]) {
+/// Newton on the three distance equations r_ij = (λi − λj)² + 2λiλj·c_ij − a_ij (c_ij = 1 − b_ij, the form that
+/// stays exact for close rays), with the closed-form inverse of their sparse Jacobian; stops early once
+/// Σ|r| ≤ NEWTON_STOP·Σa. Returns λ and its Σ|r|.
+fn refine_lambda(l: Vector3<f64>, a: [f64; 3], c: [f64; 3]) -> (Vector3<f64>, f64) {
     let [a12, a13, a23] = a;
-    let [b12, b13, b23] = b;
-    let tol = 1e-13 * (a12 + a13 + a23);
-    for _ in 0..5 {
-        let [l1, l2, l3] = *l;
-        let r1 = l1 * l1 - 2.0 * l1 * l2 * b12 + l2 * l2 - a12;
-        let r2 = l1 * l1 - 2.0 * l1 * l3 * b13 + l3 * l3 - a13;
-        let r3 = l2 * l2 - 2.0 * l2 * l3 * b23 + l3 * l3 - a23;
-        if r1.abs() + r2.abs() + r3.abs() < tol {
-            return;
+    let resid = |l: &Vector3<f64>| {
+        let (d12, d13, d23) = (l[0] - l[1], l[0] - l[2], l[1] - l[2]);
+        [
+            d12 * d12 + 2.0 * l[0] * l[1] * c[0] - a12,
+            d13 * d13 + 2.0 * l[0] * l[2] * c[1] - a13,
+            d23 * d23 + 2.0 * l[1] * l[2] * c[2] - a23,
+        ]
+    };
+    let mut l = l;
+    for _ in 0..NEWTON_STEPS {
+        let [r1, r2, r3] = resid(&l);
+        if r1.abs() + r2.abs() + r3.abs() <= NEWTON_STOP * (a12 + a13 + a23) {
+            break;
         }
-        let (x11, x12) = (l1 - l2 * b12, l2 - l1 * b12);
-        let (x21, x23) = (l1 - l3 * b13, l3 - l1 * b13);
-        let (x32, x33) = (l2 - l3 * b23, l3 - l2 * b23);
+        let (d12, d13, d23) = (l[0] - l[1], l[0] - l[2], l[1] - l[2]);
+        let (x11, x12) = (d12 + l[1] * c[0], -d12 + l[0] * c[0]);
+        let (x21, x23) = (d13 + l[2] * c[1], -d13 + l[0] * c[1]);
+        let (x32, x33) = (d23 + l[2] * c[2], -d23 + l[1] * c[2]);
         let det = x11 * x23 * x32 + x12 * x21 * x33;
         if det == 0.0 {
-            return;
+            break;
         }
         let h = 0.5 / det;
-        let n1 = l1 + (-x23 * x32 * r1 - x12 * x33 * r2 + x12 * x23 * r3) * h;
-        let n2 = l2 + (-x21 * x33 * r1 + x11 * x33 * r2 - x11 * x23 * r3) * h;
-        let n3 = l3 + (x21 * x32 * r1 - x11 * x32 * r2 - x12 * x21 * r3) * h;
-        if !(n1.is_finite() && n2.is_finite() && n3.is_finite()) {
-            return;
+        let n = l + Vector3::new(
+            (-x23 * x32 * r1 - x12 * x33 * r2 + x12 * x23 * r3) * h,
+            (-x21 * x33 * r1 + x11 * x33 * r2 - x11 * x23 * r3) * h,
+            (x21 * x32 * r1 - x11 * x32 * r2 - x12 * x21 * r3) * h,
+        );
+        if !n.iter().all(|v| v.is_finite()) {
+            break;
         }
-        *l = [n1, n2, n3];
+        l = n;
     }
+    let r = resid(&l);
+    (l, r[0].abs() + r[1].abs() + r[2].abs())
 }
 
 /// One P3P problem as the GPU reads it: three unit bearings and three model points, each padded to vec4.
@@ -299,16 +378,34 @@ pub fn solve_gpu(ctx: &GpuContext, problems: &[GpuProblem]) -> Result<Vec<Vec<Po
 /// As [`solve_gpu`], returning the raw slots (4 per problem, unwritten slots poisoned with NaN) and counts
 /// (poisoned with u32::MAX before the dispatch, so an unwritten problem is visible).
 pub fn solve_gpu_raw(ctx: &GpuContext, problems: &[GpuProblem]) -> Result<(Vec<GpuSolution>, Vec<u32>)> {
+    solve_gpu_raw_with(
+        ctx,
+        "hypotheses/p3p_solve",
+        &crate::gpu::shaders::resolve(crate::gpu::shaders::P3P_SOLVE),
+        problems,
+    )
+}
+
+/// [`solve_gpu_raw`] with the kernel compiled from `source` under the cache name `kernel_name` (same bindings as
+/// shaders/hypotheses/p3p_solve.wgsl): lets diagnostics run a modified solver without rebuilding the crate.
+#[doc(hidden)]
+pub fn solve_gpu_raw_with(
+    ctx: &GpuContext,
+    kernel_name: &'static str,
+    source: &str,
+    problems: &[GpuProblem],
+) -> Result<(Vec<GpuSolution>, Vec<u32>)> {
     const WG: u32 = 64;
     if problems.is_empty() {
         return Ok((Vec::new(), Vec::new()));
     }
+    use Binding::*;
     let kernel = ctx.pipelines.kernel(
         &ctx.device,
-        "hypotheses/p3p_solve",
-        &crate::gpu::shaders::resolve(crate::gpu::shaders::P3P_SOLVE),
+        kernel_name,
+        source,
         "main",
-        &[Binding::StorageRead, Binding::StorageReadWrite, Binding::StorageReadWrite, Binding::Uniform],
+        &[StorageRead, StorageReadWrite, StorageReadWrite, Uniform],
     );
     // Largest chunk whose 4-slot output fits one binding.
     let per_sol = std::mem::size_of::<GpuSolution>() as u64 * 4;
@@ -323,32 +420,14 @@ pub fn solve_gpu_raw(ctx: &GpuContext, problems: &[GpuProblem]) -> Result<(Vec<G
         let sols = GpuBuffer::filled(ctx, "p3p solutions", n * 4, nan)?;
         let counts = GpuBuffer::filled(ctx, "p3p counts", n, u32::MAX)?;
         let (gx, gy) = workgroup_grid((n as u32).div_ceil(WG), &ctx.work_limits);
-        let params = ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-            label: Some("p3p params"),
-            contents: bytemuck::cast_slice(&[n as u32, gx, 0, 0]),
-            usage: wgpu::BufferUsages::UNIFORM,
-        });
-        ctx.checked("p3p solve", || {
-            let bind = ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
-                label: Some("p3p bind"),
-                layout: &kernel.layout,
-                entries: &[
-                    wgpu::BindGroupEntry { binding: 0, resource: input.buffer.as_entire_binding() },
-                    wgpu::BindGroupEntry { binding: 1, resource: sols.buffer.as_entire_binding() },
-                    wgpu::BindGroupEntry { binding: 2, resource: counts.buffer.as_entire_binding() },
-                    wgpu::BindGroupEntry { binding: 3, resource: params.as_entire_binding() },
-                ],
-            });
-            let mut enc = ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("p3p") });
-            {
-                let mut pass =
-                    enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("p3p"), timestamp_writes: None });
-                pass.set_pipeline(&kernel.pipeline);
-                pass.set_bind_group(0, &bind, &[]);
-                pass.dispatch_workgroups(gx, gy, 1);
-            }
-            ctx.queue.submit([enc.finish()]);
-        })?;
+        dispatch(
+            ctx,
+            &kernel,
+            "p3p solve",
+            &[&input.buffer, &sols.buffer, &counts.buffer],
+            bytemuck::cast_slice(&[n as u32, gx, 0, 0]),
+            (gx, gy),
+        )?;
         all_sols.extend(sols.read(ctx)?);
         let c = counts.read(ctx)?;
         if let Some(i) = c.iter().position(|&c| c > 4) {

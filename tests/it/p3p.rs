@@ -224,3 +224,119 @@ fn cli_p3p_gpu_and_cpu_agree_and_bad_input_names_the_field() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("problems[0].bearings") && err.contains("P.json"), "{err}");
 }
+
+/// f64 conditioning figures of a triplet: (smallest angle between bearings rad, smallest triangle angle rad).
+fn conditioning(b: &[Vector3<f64>; 3], x: &[Vector3<f64>; 3]) -> (f64, f64) {
+    let ang = |u: Vector3<f64>, v: Vector3<f64>| u.angle(&v);
+    let ray = ang(b[0], b[1]).min(ang(b[0], b[2])).min(ang(b[1], b[2]));
+    let tri = ang(x[1] - x[0], x[2] - x[0]).min(ang(x[0] - x[1], x[2] - x[1])).min(ang(x[0] - x[2], x[1] - x[2]));
+    (ray, tri)
+}
+
+/// f64 Lambda Twist internals of a triplet, for the diagnostic: every real root γ of det(D1 + γ D2) with the
+/// eigenvalue ratio −σ2/σ1 of D1 + γ D2 (σ1 the largest in magnitude; > 0 means a real pair of lines).
+fn cubic_roots_and_ratios(b: &[Vector3<f64>; 3], x: &[Vector3<f64>; 3]) -> Vec<(f64, f64)> {
+    let (a12, a13, a23) = ((x[0] - x[1]).norm_squared(), (x[0] - x[2]).norm_squared(), (x[1] - x[2]).norm_squared());
+    let (b12, b13, b23) = (b[0].dot(&b[1]), b[0].dot(&b[2]), b[1].dot(&b[2]));
+    let d1 = Matrix3::new(a23, -a23 * b12, 0.0, -a23 * b12, a23 - a12, a12 * b23, 0.0, a12 * b23, -a12);
+    let d2 = Matrix3::new(a23, 0.0, -a23 * b13, 0.0, -a13, a13 * b23, -a23 * b13, a13 * b23, a23 - a13);
+    let det = |g: f64| (d1 + d2 * g).determinant();
+    // Coefficients by interpolation at four points, roots from the companion matrix.
+    let v: Vec<f64> = (0..4).map(|i| det(i as f64 - 1.5)).collect();
+    let m = nalgebra::Matrix4::from_fn(|i, j| (i as f64 - 1.5).powi(j as i32));
+    let c = m.lu().solve(&nalgebra::Vector4::from_vec(v)).expect("vandermonde");
+    let comp = Matrix3::new(0.0, 0.0, -c[0] / c[3], 1.0, 0.0, -c[1] / c[3], 0.0, 1.0, -c[2] / c[3]);
+    comp.complex_eigenvalues()
+        .iter()
+        .filter(|z| z.im.abs() < 1e-9 * (1.0 + z.re.abs()))
+        .map(|z| {
+            let e = (d1 + d2 * z.re).symmetric_eigenvalues();
+            let mut e: Vec<f64> = e.iter().copied().collect();
+            e.sort_by(|p, q| q.abs().total_cmp(&p.abs()));
+            (z.re, -e[1] / e[0])
+        })
+        .collect()
+}
+
+/// Diagnostic: runs the GPU solver (or a modified one from `P3P_WGSL_DIR`, holding p3p.wgsl and p3p_solve.wgsl,
+/// read at run time so shader experiments need no rebuild) on `P3P_DIAG_N` problems (default 100 000) of the GPU
+/// test's generator and prints every miss with its classification: `none` (0 solutions), `lost` (solutions, none
+/// within 0.1 rad: a root was lost before refinement), `coarse` (nearest within 0.1 rad but above the 1e-3
+/// tolerance: accuracy, not a lost root), with the f64 CPU count and the triplet's conditioning.
+#[test]
+#[ignore = "diagnostic; run with --ignored --nocapture"]
+fn gpu_failure_dump() {
+    let n: usize = std::env::var("P3P_DIAG_N").ok().and_then(|s| s.parse().ok()).unwrap_or(100_000);
+    let mut rng = CounterRng::new(common::seed("p3p_gpu_random_100k"), [2, 0, 0]);
+    let probs: Vec<_> = (0..n).map(|_| random_problem(&mut rng, 100.0)).collect();
+    let gpu_in: Vec<GpuProblem> = probs.iter().map(|p| GpuProblem::new(&p.bearings, &p.points)).collect();
+    let (raw, counts) = match std::env::var("P3P_WGSL_DIR") {
+        Ok(dir) => {
+            let rd = |f: &str| std::fs::read_to_string(format!("{dir}/{f}")).expect("read wgsl");
+            let src = format!("{}\n{}", rd("p3p.wgsl"), rd("p3p_solve.wgsl"));
+            let name: &'static str = Box::leak(format!("p3p diag {dir}").into_boxed_str());
+            posemble::hypotheses::p3p::solve_gpu_raw_with(ctx(), name, &src, &gpu_in).expect("gpu")
+        }
+        Err(_) => solve_gpu_raw(ctx(), &gpu_in).expect("gpu"),
+    };
+    let (mut classes, mut errs, mut cpu_out, mut rounding_limited) = ([0usize; 3], Vec::new(), Vec::new(), 0usize);
+    for (i, p) in probs.iter().enumerate() {
+        let k = counts[i] as usize;
+        let sols: Vec<Pose> =
+            (0..k).map(|s| posemble::hypotheses::p3p::GpuSolution { rt: raw[i * 4 + s].rt }.pose()).collect();
+        let (rot, tr) = best_error(&sols, &p.truth);
+        if rot < 1e-3 && tr < 1e-3 {
+            errs.push(rot);
+            continue;
+        }
+        let class = if k == 0 {
+            0
+        } else if rot > 0.1 {
+            1
+        } else {
+            2
+        };
+        classes[class] += 1;
+        let kc = p3p(&p.bearings, &p.points, &mut cpu_out);
+        let (ray, tri) = conditioning(&p.bearings, &p.points);
+        // Rotation distance from the truth to the nearest other f64 solution: small means two solutions nearly
+        // coincide (a near-double root, ill-conditioned whatever the solver).
+        let sep = cpu_out
+            .iter()
+            .map(|s| posemble::geometry::rotation::geodesic_angle_rad(&s.r, &p.truth.r))
+            .filter(|&a| a > 1e-6)
+            .fold(f64::INFINITY, f64::min);
+        // The f64 solver on the f32-rounded input the GPU saw: its error is what rounding alone costs.
+        let r32 = |v: &Vector3<f64>| v.map(|c| c as f32 as f64);
+        p3p(&p.bearings.map(|v| r32(&v)), &p.points.map(|v| r32(&v)), &mut cpu_out);
+        let (rot32, _) = best_error(&cpu_out, &p.truth);
+        p3p(&p.bearings, &p.points, &mut cpu_out);
+        // Within 30× of what rounding the input to f32 costs the exact solver: limited by conditioning.
+        rounding_limited += (class == 2 && rot <= 30.0 * rot32) as usize;
+        let roots: Vec<String> =
+            cubic_roots_and_ratios(&p.bearings, &p.points).iter().map(|(g, r)| format!("{g:.5}:{r:.2e}")).collect();
+        // A modified solver may leave a note in the first unused slot.
+        let note = if k < 4 { format!(" slot{k} {:?}", raw[i * 4 + k].rt[0]) } else { String::new() };
+        eprintln!(
+            "miss {i}: {} gpu {k} sols (rot {rot:.2e}, tr {tr:.2e}), cpu {kc} (on f32 input: rot {rot32:.2e}); min ray angle {ray:.3e} rad, min \
+             triangle angle {tri:.3e} rad; nearest other solution {sep:.2e} rad; f64 roots:ratios {roots:?};{note} b={:?} x={:?}",
+            ["none", "lost", "coarse"][class],
+            p.bearings,
+            p.points
+        );
+    }
+    errs.sort_by(|a, b| a.total_cmp(b));
+    let q = |f: f64| errs.get(((errs.len() as f64 * f) as usize).min(errs.len().saturating_sub(1))).copied();
+    eprintln!(
+        "{n} problems: found {} ({:.6}); none {}, lost {}, coarse {} ({rounding_limited} within 30x of the f64 \
+         error on f32-rounded input); rotation error median {:?}, p95 {:?}, max {:?}",
+        errs.len(),
+        errs.len() as f64 / n as f64,
+        classes[0],
+        classes[1],
+        classes[2],
+        q(0.5),
+        q(0.95),
+        errs.last()
+    );
+}
