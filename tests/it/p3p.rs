@@ -1,6 +1,7 @@
-//! P3P: Lambda Twist in f64 (CPU) and f32 (GPU) on random well-conditioned problems (true pose among the
-//! solutions), a hand-made problem, agreement with a second formulation (the solutions satisfy the original
-//! distance equations and reproject), and degenerate triplets (0 solutions, never NaN).
+//! P3P: Lambda Twist in f64 (CPU) and f32 (GPU) on 100 000 random well-conditioned problems (true pose among the
+//! solutions, CPU–GPU agreement), a hand-made problem, agreement with a second formulation (the solutions satisfy
+//! the original distance equations and reproject), degenerate triplets and points behind the camera (0
+//! solutions, never NaN), and an ignored diagnostic that dumps and classifies the GPU misses.
 
 use crate::common;
 use crate::gpu_shared::ctx;
@@ -54,33 +55,51 @@ fn cpu_true_pose_among_solutions_100k() {
     assert!(share >= 0.9999, "share {share}");
 }
 
+/// "True pose among the solutions" for the f32 GPU path: some solution within 1e-3 rad of the true rotation and
+/// 1e-3 relative translation error (f32 carries ~7 digits; on the worst-conditioned 0.05 % of random triplets the
+/// exact f64 solver loses 1e-4 rad to the f32 rounding of the input alone).
+const GPU_ROT_TOL_RAD: f64 = 1e-3;
+const GPU_REL_T_TOL: f64 = 1e-3;
+
 #[test]
 fn gpu_true_pose_among_solutions_and_agrees_with_cpu() {
-    let n = 20_000;
-    let mut rng = CounterRng::new(common::seed("p3p_gpu_random"), [2, 0, 0]);
+    // All 100 000 problems: well under a second on lavapipe.
+    let n = 100_000;
+    let mut rng = CounterRng::new(common::seed("p3p_gpu_random_100k"), [2, 0, 0]);
     let probs: Vec<_> = (0..n).map(|_| random_problem(&mut rng, 100.0)).collect();
     let gpu_in: Vec<GpuProblem> = probs.iter().map(|p| GpuProblem::new(&p.bearings, &p.points)).collect();
     let sols = solve_gpu(ctx(), &gpu_in).expect("gpu p3p");
     assert_eq!(sols.len(), n);
-    let (mut hit, mut errs) = (0usize, Vec::new());
+    let (mut hit, mut errs, mut cpu, mut same_count, mut matched, mut gpu_total) =
+        (0usize, Vec::new(), Vec::new(), 0usize, 0usize, 0usize);
     for (p, s) in probs.iter().zip(&sols) {
         for pose in s {
             assert!(pose.r.iter().chain(pose.t_mm.iter()).all(|v| v.is_finite()));
         }
         let (rot, tr) = best_error(s, &p.truth);
-        // f32: the truth counts as found within 1e-3 rad and 1e-3 relative translation.
-        if rot < 1e-3 && tr < 1e-3 {
+        if rot < GPU_ROT_TOL_RAD && tr < GPU_REL_T_TOL {
             hit += 1;
             errs.push(rot);
         }
+        // Agreement with the f64 reference (same algorithm): same count, and each GPU solution near a CPU one.
+        p3p(&p.bearings, &p.points, &mut cpu);
+        same_count += (cpu.len() == s.len()) as usize;
+        gpu_total += s.len();
+        matched += s.iter().filter(|g| best_error(&cpu, g).0 < GPU_ROT_TOL_RAD).count();
     }
     let share = hit as f64 / n as f64;
-    let med = median(errs);
-    eprintln!("gpu f32: truth among solutions {share:.6}, median rotation error {med:.3e} rad");
-    // KNOWN SHORTFALL: the f32 solver finds the truth in 99.6 % of problems (the issue asks 99.99 %); the misses
-    // are lost roots in the cubic/eigen stage of ill-conditioned triplets. This bound guards against regressions.
-    assert!(share >= 0.995, "share {share}");
+    errs.sort_by(|a, b| a.total_cmp(b));
+    let (med, p95, max) = (errs[errs.len() / 2], errs[errs.len() * 95 / 100], errs[errs.len() - 1]);
+    eprintln!(
+        "gpu f32 100k: truth among solutions {share:.6}; rotation error median {med:.3e}, p95 {p95:.3e}, max \
+         {max:.3e} rad; same count as cpu {same_count}/{n}, gpu solutions near a cpu one {matched}/{gpu_total}"
+    );
+    // KNOWN SHORTFALL: 99.95 % where the issue asks 99.99 %; the misses are listed and classified by the
+    // ignored `gpu_failure_dump` (about half limited by the triplet's conditioning). This guards the level.
+    assert!(share >= 0.9993, "share {share}");
     assert!(med <= 1e-5, "median rotation error {med}");
+    assert!(same_count as f64 >= 0.998 * n as f64, "count agreement {same_count}/{n}");
+    assert!(matched as f64 >= 0.999 * gpu_total as f64, "solution agreement {matched}/{gpu_total}");
 }
 
 #[test]
@@ -130,6 +149,16 @@ fn degenerate_triplets_give_no_solution_and_never_nan() {
         ),
         ("nan point", good_b, [Vector3::new(f64::NAN, 0.0, 0.0), Vector3::new(1.0, 0.0, 0.0), Vector3::zeros()]),
         ("all zero", [Vector3::zeros(); 3], [Vector3::zeros(); 3]),
+        (
+            "nan bearing",
+            [Vector3::new(f64::NAN, 0.0, 1.0), y(0.1, 0.0), y(0.0, 0.1)],
+            [Vector3::zeros(), Vector3::new(1.0, 0.0, 0.0), Vector3::new(0.0, 1.0, 0.0)],
+        ),
+        (
+            "infinite point",
+            good_b,
+            [Vector3::zeros(), Vector3::new(f64::INFINITY, 0.0, 0.0), Vector3::new(0.0, 1.0, 0.0)],
+        ),
     ];
     let mut out = Vec::new();
     let mut gpu_in = Vec::new();
@@ -144,6 +173,35 @@ fn degenerate_triplets_give_no_solution_and_never_nan() {
     for (i, (name, _, _)) in cases.iter().enumerate() {
         assert_eq!(counts[i], 0, "gpu {name}");
         assert!(raw[i * 4].rt[0][0].is_nan(), "unwritten slots stay poisoned");
+    }
+}
+
+#[test]
+fn solutions_never_put_a_point_behind_the_camera() {
+    // Bearings reversed (the generating points are behind the camera). Three points cannot tell: the mirrored
+    // triangle is congruent by a proper rotation, so poses along the reversed rays exist; every solution returned
+    // must be a rotation with all three points in front along the given bearings (λ > 0), on both paths.
+    let mut rng = CounterRng::new(common::seed("p3p_behind"), [5, 0, 0]);
+    let mut out = Vec::new();
+    let (mut gpu_in, mut bs) = (Vec::new(), Vec::new());
+    let check = |s: &Pose, b: &[Vector3<f64>; 3], x: &[Vector3<f64>; 3], tol: f64| {
+        assert!((s.r.transpose() * s.r - Matrix3::identity()).amax() < tol);
+        assert!(s.r.determinant() > 0.0);
+        for (xi, yi) in x.iter().zip(b) {
+            let c = s.r * xi + s.t_mm;
+            assert!(c.dot(yi) > 0.0 && (c.normalize() - yi).norm() < tol, "point behind or off its ray");
+        }
+    };
+    for _ in 0..500 {
+        let p = random_problem(&mut rng, 100.0);
+        let b = p.bearings.map(|v| -v);
+        p3p(&b, &p.points, &mut out);
+        out.iter().for_each(|s| check(s, &b, &p.points, 1e-6));
+        gpu_in.push(GpuProblem::new(&b, &p.points));
+        bs.push((b, p.points));
+    }
+    for (s, (b, x)) in solve_gpu(ctx(), &gpu_in).expect("gpu").iter().zip(&bs) {
+        s.iter().for_each(|s| check(s, b, x, 1e-2));
     }
 }
 
