@@ -15,8 +15,8 @@ struct P3pResult {
     t: array<vec3<f32>, 4>,
 }
 
-// Largest |cos| between two bearings still treated as distinct in f32.
-const P3P_MAX_COS: f32 = 0.999999;
+// Smallest c_ij = 1 − cos (from ½‖y_i − y_j‖², exact in f32) of two bearings still treated as distinct.
+const P3P_MIN_C: f32 = 1e-10;
 // Smallest sin² of the angle at X1 of a non-collinear (normalised) triplet.
 const P3P_MIN_SIN2: f32 = 1e-10;
 // Most negative eigenvalue ratio −σ2/σ1 still read as a (double) real line: rounding of a near-double line.
@@ -225,9 +225,7 @@ fn p3p_solve(y0_in: vec3<f32>, y1_in: vec3<f32>, y2_in: vec3<f32>, x0: vec3<f32>
     let b12 = dot(y0, y1);
     let b13 = dot(y0, y2);
     let b23 = dot(y1, y2);
-    if max(abs(b12), max(abs(b13), abs(b23))) > P3P_MAX_COS {
-        return res;
-    }
+
     let nx = cross(d12, d13);
     if !(a12 > 0.0 && a13 > 0.0 && a23 > 0.0) || dot(nx, nx) <= P3P_MIN_SIN2 * a12 * a13 {
         return res;
@@ -249,6 +247,9 @@ fn p3p_solve(y0_in: vec3<f32>, y1_in: vec3<f32>, y2_in: vec3<f32>, x0: vec3<f32>
     let g12 = y1 - y2;
     let cv = 0.5 * vec3<f32>(dot(g01, g01), dot(g02, g02), dot(g12, g12));
     let sv = cv * (vec3<f32>(2.0) - cv);
+    if min(cv.x, min(cv.y, cv.z)) < P3P_MIN_C {
+        return res;
+    }
     let c3 = -a13 * a23 * (a23 * sv.y - a13 * sv.z);
     let c2 = p3p_sum_mul(d1, p3p_cofactor(d2));
     let c1 = p3p_sum_mul(d2, p3p_cofactor(d1));
