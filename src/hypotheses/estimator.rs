@@ -370,20 +370,24 @@ pub fn estimate(
 
 /// Largest rotation a local refinement may apply (SurfEmb's refinement is a local optimisation).
 pub const REFINE_MAX_ROTATION_RAD: f64 = std::f64::consts::FRAC_PI_4;
-/// Largest translation a local refinement may apply, in object diameters.
-pub const REFINE_MAX_TRANSLATION_DIAMETERS: f64 = 0.5;
+/// Largest translation a local refinement may apply, as a fraction of the initial distance to the camera (or one
+/// object diameter, when that is larger): coarse P3P poses of small objects are often off in depth by more than a
+/// diameter, runaway ones by far more than the distance.
+pub const REFINE_MAX_TRANSLATION_OF_DISTANCE: f64 = 0.5;
 
-/// Why a refined pose is not a local refinement of `initial` (None when it is): behind the camera, or moved by
-/// more than [`REFINE_MAX_ROTATION_RAD`] / [`REFINE_MAX_TRANSLATION_DIAMETERS`]. Border-clamped sampling makes
-/// the objective flat far from the crop, where BFGS can run away.
+/// Why a refined pose is not a local refinement of `initial` (None when it is): behind the camera, rotated by more
+/// than [`REFINE_MAX_ROTATION_RAD`], or moved by more than [`REFINE_MAX_TRANSLATION_OF_DISTANCE`] × the distance
+/// (at least one diameter). Border-clamped sampling makes the objective flat far from the crop, where BFGS can run
+/// away.
 #[allow(clippy::neg_cmp_op_on_partial_ord)]
 pub fn local_step_problem(initial: &Pose, refined: &Pose, diameter_mm: f64) -> Option<String> {
     let dt = (refined.t_mm - initial.t_mm).norm();
     let dr = crate::geometry::rotation::geodesic_angle_rad(&refined.r, &initial.r);
+    let max_t = (REFINE_MAX_TRANSLATION_OF_DISTANCE * initial.t_mm.norm()).max(diameter_mm);
     if !(refined.t_mm.z > 0.0) || !refined.t_mm.iter().all(|x| x.is_finite()) {
         Some(format!("the refined pose is not in front of the camera (t_z = {:.1} mm)", refined.t_mm.z))
-    } else if !(dt <= REFINE_MAX_TRANSLATION_DIAMETERS * diameter_mm) {
-        Some(format!("it moved {dt:.1} mm, more than half the diameter ({diameter_mm:.1} mm)"))
+    } else if !(dt <= max_t) {
+        Some(format!("it moved {dt:.1} mm (more than {max_t:.1} mm: half the distance or one diameter)"))
     } else if !(dr <= REFINE_MAX_ROTATION_RAD) {
         Some(format!("it rotated {:.1}°, more than 45°", dr.to_degrees()))
     } else {

@@ -88,6 +88,12 @@ fn errors(e: &Engine) -> Vec<(f64, f64, f64, f64)> {
         .iter()
         .zip(visib)
         .filter_map(|(d, v)| {
+            for m in &d.members {
+                eprintln!(
+                    "  obj {} member {}: score {:.3} {:?} {:?}",
+                    d.detection.obj_id, m.member, m.score, m.reason, m.refine_note
+                );
+            }
             let s = d.ensemble.as_ref()?;
             let syms = &models.get(d.detection.obj_id).expect("model").info.symmetries;
             let gt =
