@@ -7,6 +7,7 @@ pub const ALL: &[(&str, &str)] = &[
     ("render/mesh.wgsl", RENDER_MESH),
     ("nets/conv.wgsl", NETS_CONV),
     ("nets/resample.wgsl", NETS_RESAMPLE),
+    ("nets/rotate.wgsl", NETS_ROTATE),
     ("common/rng.wgsl", COMMON_RNG),
     ("common/rng_check.wgsl", COMMON_RNG_CHECK),
     ("hypotheses/p3p.wgsl", P3P),
@@ -26,6 +27,8 @@ pub const RENDER_MESH: &str = include_str!("../../shaders/render/mesh.wgsl");
 pub const NETS_CONV: &str = include_str!("../../shaders/nets/conv.wgsl");
 /// Max-pool 3×3/2 and bilinear ×2 upsampling.
 pub const NETS_RESAMPLE: &str = include_str!("../../shaders/nets/resample.wgsl");
+/// The 4-rotation test-time ensemble: input rotations and the back-rotated average of the outputs.
+pub const NETS_ROTATE: &str = include_str!("../../shaders/nets/rotate.wgsl");
 /// Counter-based RNG functions (twin of `rng::CounterRng`), prepended to kernels that require it.
 pub const COMMON_RNG: &str = include_str!("../../shaders/common/rng.wgsl");
 /// Writes a range of RNG draws (tests hold it against `CounterRng`).

@@ -224,3 +224,75 @@ pub fn rel_l2(a: &[f32], b: &[f64]) -> f64 {
     let den: f64 = b.iter().map(|y| y * y).sum();
     (num / den.max(f64::MIN_POSITIVE)).sqrt()
 }
+
+// ---- the 4-rotation test-time ensemble (SurfEmb `infer_cnn`) --------------------------------------------------
+
+/// Source pixel (row, col) of rotation k's output pixel (i, j), as SurfEmb's `rotate_batch` builds it:
+/// k=1 `flip(x, rows).T`, k=2 `flip(x, both)`, k=3 `flip(x, cols).T`.
+pub fn rot_src(i: usize, j: usize, n: usize, k: usize) -> (usize, usize) {
+    match k {
+        0 => (i, j),
+        1 => (n - 1 - j, i),
+        2 => (n - 1 - i, n - 1 - j),
+        _ => (j, n - 1 - i),
+    }
+}
+
+/// `rotate_batch_back`'s source pixel: k=1 `flip(o, cols).T`, k=2 `flip(o, both)`, k=3 `flip(o, rows).T`.
+pub fn rot_back_src(i: usize, j: usize, n: usize, k: usize) -> (usize, usize) {
+    match k {
+        0 => (i, j),
+        1 => (j, n - 1 - i),
+        2 => (n - 1 - i, n - 1 - j),
+        _ => (n - 1 - j, i),
+    }
+}
+
+/// Rotation k of a CHW image of side n.
+pub fn rotate_chw(x: &[f32], c: usize, n: usize, k: usize) -> Vec<f32> {
+    let mut y = vec![0f32; c * n * n];
+    for ch in 0..c {
+        for i in 0..n {
+            for j in 0..n {
+                let (si, sj) = rot_src(i, j, n, k);
+                y[(ch * n + i) * n + j] = x[(ch * n + si) * n + sj];
+            }
+        }
+    }
+    y
+}
+
+/// Inverse rotation k of an HWC map (c values per pixel) of side n.
+pub fn rotate_back_hwc(x: &[f32], c: usize, n: usize, k: usize) -> Vec<f32> {
+    let mut y = vec![0f32; c * n * n];
+    for i in 0..n {
+        for j in 0..n {
+            let (si, sj) = rot_back_src(i, j, n, k);
+            y[(i * n + j) * c..(i * n + j + 1) * c].copy_from_slice(&x[(si * n + sj) * c..(si * n + sj + 1) * c]);
+        }
+    }
+    y
+}
+
+/// SurfEmb's `rotate_batch` of B CHW crops (`channels` × n × n each) → 4B crops, crop b's rotation k at 4b + k.
+pub fn rotate_inputs(x: &[f32], channels: usize, n: usize) -> Vec<f32> {
+    x.chunks_exact(channels * n * n)
+        .flat_map(|crop| (0..4).flat_map(move |k| rotate_chw(crop, channels, n, k)))
+        .collect()
+}
+
+/// `rotate_batch_back` and the mean of each group of four head outputs (13·n² each: the mask plane, then n²×12
+/// queries) → B head outputs, in f64: logits and queries averaged alike, as SurfEmb does.
+pub fn rotation_average(x: &[f32], n: usize) -> Vec<f64> {
+    let p = n * n;
+    let mut out = Vec::with_capacity(x.len() / 4);
+    for four in x.chunks_exact(4 * 13 * p) {
+        let mut acc = vec![0f64; 13 * p];
+        for (k, o) in four.chunks_exact(13 * p).enumerate() {
+            let back = [rotate_back_hwc(&o[..p], 1, n, k), rotate_back_hwc(&o[p..], 12, n, k)].concat();
+            acc.iter_mut().zip(&back).for_each(|(a, &b)| *a += b as f64);
+        }
+        out.extend(acc.into_iter().map(|a| a / 4.0));
+    }
+    out
+}

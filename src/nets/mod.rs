@@ -25,10 +25,12 @@ pub mod init;
 pub mod key_net;
 pub mod query_net;
 pub mod resample;
+pub mod rotate;
 pub mod torch_ckpt;
 pub mod weights;
 
 pub use conv::ConvKernel;
+pub use cpu::{rotate_back_hwc, rotate_chw};
 pub use key_net::KeyNet;
 pub use query_net::QueryNet;
 pub use weights::MemberWeights;
@@ -36,6 +38,8 @@ pub use weights::MemberWeights;
 use crate::gpu::{GpuBuffer, GpuContext};
 use crate::{Error, Result};
 use query_net::{check_res, chunk_for, Workspace};
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
 use weights::HEAD_CHANNELS;
 
@@ -100,6 +104,9 @@ impl ForwardOutput {
     }
 }
 
+/// The workspace budget when none is set: 1 GiB, or the device's largest buffer where that is smaller.
+pub const DEFAULT_WORKSPACE_BUDGET_BYTES: u64 = 1 << 30;
+
 /// What an ensemble holds on the device.
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct MemoryReport {
@@ -109,8 +116,45 @@ pub struct MemoryReport {
     pub workspace_bytes: u64,
     /// Crops per chunk of the cached workspace.
     pub workspace_chunk: usize,
+    /// Workspace bytes one crop of the cached workspace's side needs (0 before the first forward).
+    pub workspace_bytes_per_crop: u64,
+    /// The budget the workspace is held within ([`Ensemble::with_memory_budget`]).
+    pub workspace_budget_bytes: u64,
+    /// Chunks per member in the last forward (0 before the first).
+    pub last_forward_chunks: usize,
+    /// Bytes of the cached keys ([`Ensemble::cache_keys`]), all members and objects.
+    pub key_cache_bytes: u64,
     /// The device's largest storage binding.
     pub max_binding_bytes: u64,
+}
+
+/// What a forward of `n_crops` crops of side `res` holds on the device ([`Ensemble::memory_estimate`]).
+#[derive(Clone, Debug, PartialEq, Eq, serde::Serialize)]
+pub struct MemoryEstimate {
+    /// Crop side.
+    pub res: usize,
+    /// Crops per call (for the rotation ensemble: 4 per crop).
+    pub n_crops: usize,
+    /// Weights of all members (resident).
+    pub weights_bytes: u64,
+    /// Workspace per crop (activations, reused across members, chunks and calls).
+    pub workspace_bytes_per_crop: u64,
+    /// Crops per chunk: the most that fit the budget, one binding and the grid limits.
+    pub chunk: usize,
+    /// Chunks per member.
+    pub chunks: usize,
+    /// The workspace: `chunk × workspace_bytes_per_crop`.
+    pub workspace_bytes: u64,
+    /// Per call: the staged inputs and every member's outputs (13·res² floats per crop per member).
+    pub io_bytes: u64,
+    /// Everything: weights + workspace + io.
+    pub total_bytes: u64,
+}
+
+/// One object's keys for every member, with the points they were computed from.
+struct CachedKeys {
+    points: Vec<f32>,
+    members: Vec<GpuBuffer<f32>>,
 }
 
 /// N members, resident on the device.
@@ -124,6 +168,10 @@ pub struct Ensemble {
     n_objects: usize,
     workspace: Mutex<Option<Workspace>>,
     max_chunk: Option<usize>,
+    workspace_budget_bytes: Option<u64>,
+    last_forward_chunks: AtomicUsize,
+    key_cache: HashMap<usize, CachedKeys>,
+    key_evaluations: u64,
 }
 
 impl Ensemble {
@@ -149,7 +197,18 @@ impl Ensemble {
                     .collect::<Result<_>>()?,
             );
         }
-        Ok(Ensemble { query, keys, kernel: ConvKernel::Tiled, n_objects, workspace: Mutex::new(None), max_chunk: None })
+        Ok(Ensemble {
+            query,
+            keys,
+            kernel: ConvKernel::Tiled,
+            n_objects,
+            workspace: Mutex::new(None),
+            max_chunk: None,
+            workspace_budget_bytes: None,
+            last_forward_chunks: AtomicUsize::new(0),
+            key_cache: HashMap::new(),
+            key_evaluations: 0,
+        })
     }
 
     /// Loads members from weight files (`.ckpt` or `.safetensors`; directories expand to their files).
@@ -161,6 +220,14 @@ impl Ensemble {
     /// Caps the crops per chunk (tests use it to run the chunked path on small inputs).
     pub fn with_max_chunk(mut self, chunk: usize) -> Self {
         self.max_chunk = Some(chunk.max(1));
+        self
+    }
+
+    /// Holds the query net's workspace within `bytes` of device memory (default: [`DEFAULT_WORKSPACE_BUDGET_BYTES`]
+    /// or the device's max buffer size, the smaller): forwards are split into chunks of crops that fit. A forward
+    /// whose single crop does not fit is an error.
+    pub fn with_memory_budget(mut self, bytes: u64) -> Self {
+        self.workspace_budget_bytes = Some(bytes);
         self
     }
 
@@ -179,20 +246,70 @@ impl Ensemble {
         self.n_objects
     }
 
+    /// The workspace budget in force on `ctx`'s device.
+    pub fn workspace_budget_bytes(&self, ctx: &GpuContext) -> u64 {
+        self.workspace_budget_bytes
+            .unwrap_or_else(|| DEFAULT_WORKSPACE_BUDGET_BYTES.min(ctx.device.limits().max_buffer_size))
+    }
+
+    fn weights_bytes_per_member(&self) -> Vec<u64> {
+        self.query.iter().zip(&self.keys).map(|(q, k)| q.bytes() + k.iter().map(|x| x.bytes()).sum::<u64>()).collect()
+    }
+
     /// Device memory use.
     pub fn memory(&self, ctx: &GpuContext) -> MemoryReport {
         let ws = self.workspace.lock().unwrap_or_else(|p| p.into_inner());
         MemoryReport {
-            weights_bytes_per_member: self
-                .query
-                .iter()
-                .zip(&self.keys)
-                .map(|(q, k)| q.bytes() + k.iter().map(|x| x.bytes()).sum::<u64>())
-                .collect(),
+            weights_bytes_per_member: self.weights_bytes_per_member(),
             workspace_bytes: ws.as_ref().map_or(0, |w| w.bytes()),
             workspace_chunk: ws.as_ref().map_or(0, |w| w.chunk),
+            workspace_bytes_per_crop: ws.as_ref().map_or(0, |w| Workspace::bytes_per_crop(w.res)),
+            workspace_budget_bytes: self.workspace_budget_bytes(ctx),
+            last_forward_chunks: self.last_forward_chunks.load(Ordering::Relaxed),
+            key_cache_bytes: self.key_cache.values().flat_map(|c| &c.members).map(|b| b.bytes()).sum(),
             max_binding_bytes: ctx.work_limits.max_binding_bytes,
         }
+    }
+
+    /// The most crops per chunk at side `res`: within the workspace budget, one binding per activation, the grid
+    /// limits and [`Self::with_max_chunk`]. Errors when not even one crop fits the budget.
+    fn chunk_cap(&self, ctx: &GpuContext, res: usize) -> Result<usize> {
+        let per = Workspace::bytes_per_crop(res);
+        let budget = self.workspace_budget_bytes(ctx);
+        if per > budget {
+            return Err(Error::gpu(
+                "query-net workspace",
+                format!(
+                    "one {res}² crop needs {per} bytes of workspace, above the memory budget of {budget} bytes; \
+                     raise it (Ensemble::with_memory_budget) or use smaller crops"
+                ),
+            ));
+        }
+        Ok(chunk_for(ctx, res)?.min((budget / per) as usize).min(self.max_chunk.unwrap_or(usize::MAX)))
+    }
+
+    /// What a forward of `n_crops` crops of side `res` holds on the device, and how it is split.
+    pub fn memory_estimate(&self, ctx: &GpuContext, res: usize, n_crops: usize) -> Result<MemoryEstimate> {
+        check_res(res)?;
+        if n_crops == 0 {
+            return Err(Error::invalid("memory estimate", "no crops"));
+        }
+        let chunk = self.chunk_cap(ctx, res)?.min(n_crops);
+        let per = Workspace::bytes_per_crop(res);
+        let weights_bytes = self.weights_bytes_per_member().iter().sum::<u64>();
+        let p = (res * res) as u64;
+        let io_bytes = 4 * n_crops as u64 * p * (3 + HEAD_CHANNELS as u64 * self.len() as u64);
+        Ok(MemoryEstimate {
+            res,
+            n_crops,
+            weights_bytes,
+            workspace_bytes_per_crop: per,
+            chunk,
+            chunks: n_crops.div_ceil(chunk),
+            workspace_bytes: chunk as u64 * per,
+            io_bytes,
+            total_bytes: weights_bytes + chunk as u64 * per + io_bytes,
+        })
     }
 
     /// FLOPs (2 per multiply-add) of one member on one `res`² crop.
@@ -201,8 +318,8 @@ impl Ensemble {
         2 * (q.encoder_macs(res) + q.decoder_macs(res))
     }
 
-    /// Runs every member on every crop (all crops of one call share one side). One command encoder.
-    pub fn forward(&self, ctx: &GpuContext, crops: &[Crop]) -> Result<ForwardOutput> {
+    /// Checks the crops (one square side divisible by 32, known objects, finite inputs) and returns the side.
+    fn check_crops(&self, crops: &[Crop]) -> Result<usize> {
         let first = crops.first().ok_or_else(|| Error::invalid("forward", "no crops"))?;
         let res = ((first.input.len() / 3) as f64).sqrt() as usize;
         check_res(res)?;
@@ -220,53 +337,106 @@ impl Ensemble {
                 return Err(Error::invalid(format!("crop {i} input"), format!("non-finite value at flat index {j}")));
             }
         }
-        let p = res * res;
-        let per_out = HEAD_CHANNELS * p;
-        let outputs = (0..self.len())
-            .map(|m| GpuBuffer::<f32>::zeroed(ctx, &format!("member{m} outputs"), crops.len() * per_out))
-            .collect::<Result<Vec<_>>>()?;
-        // Crops grouped by object (stable), so each decoder runs once per run of equal objects.
+        Ok(res)
+    }
+
+    /// The crops' indices grouped by object (stable), so each decoder runs once per run of equal objects, and
+    /// their inputs in that order in one upload buffer.
+    fn sorted_inputs(ctx: &GpuContext, crops: &[Crop]) -> Result<(Vec<usize>, GpuBuffer<f32>)> {
         let mut order: Vec<usize> = (0..crops.len()).collect();
         order.sort_by_key(|&i| crops[i].object);
-        let chunk = chunk_for(ctx, res)?.min(self.max_chunk.unwrap_or(usize::MAX)).min(crops.len());
-        let mut guard = self.workspace.lock().unwrap_or_else(|p| p.into_inner());
-        if guard.as_ref().is_none_or(|w| w.res != res || w.chunk < chunk) {
-            *guard = None; // free the old one first
-            *guard = Some(Workspace::new(ctx, res, chunk)?);
-        }
-        let ws = guard.as_ref().ok_or_else(|| Error::invalid("workspace", "missing"))?;
-        // All sorted inputs in one upload buffer; each chunk is copied into the workspace.
-        let mut sorted = Vec::with_capacity(crops.len() * 3 * p);
+        let mut sorted = Vec::with_capacity(crops.iter().map(|c| c.input.len()).sum());
         for &i in &order {
             sorted.extend_from_slice(crops[i].input);
         }
-        let staged = GpuBuffer::from_slice(ctx, "forward inputs", &sorted)?;
+        Ok((order, GpuBuffer::from_slice(ctx, "forward inputs", &sorted)?))
+    }
+
+    /// The cached workspace, reallocated when its side differs or its chunk is outside [needed, cap], and the
+    /// chunk for `n_crops` crops of side `res`.
+    fn workspace_for(
+        &self,
+        ctx: &GpuContext,
+        res: usize,
+        n_crops: usize,
+    ) -> Result<(std::sync::MutexGuard<'_, Option<Workspace>>, usize)> {
+        let cap = self.chunk_cap(ctx, res)?;
+        let chunk = cap.min(n_crops);
+        let mut guard = self.workspace.lock().unwrap_or_else(|p| p.into_inner());
+        if guard.as_ref().is_none_or(|w| w.res != res || w.chunk < chunk || w.chunk > cap) {
+            *guard = None; // free the old one first
+            *guard = Some(Workspace::new(ctx, res, chunk)?);
+        }
+        self.last_forward_chunks.store(n_crops.div_ceil(chunk), Ordering::Relaxed);
+        Ok((guard, chunk))
+    }
+
+    /// Records member `m` over the staged crops (CHW, grouped by object: `objects[j]` is staged crop j's), chunk
+    /// by chunk through the workspace; after each chunk `sink(enc, start, n)` copies `ws.out` (n head outputs of
+    /// staged crops `start..start + n`) where they belong.
+    #[allow(clippy::too_many_arguments)]
+    fn record_member(
+        &self,
+        ctx: &GpuContext,
+        enc: &mut wgpu::CommandEncoder,
+        m: usize,
+        ws: &Workspace,
+        staged: &GpuBuffer<f32>,
+        objects: &[usize],
+        chunk: usize,
+        sink: &mut dyn FnMut(&mut wgpu::CommandEncoder, usize, usize),
+    ) -> Result<()> {
+        let net = &self.query[m];
+        let in_bytes = (3 * ws.res * ws.res * 4) as u64;
+        for start in (0..objects.len()).step_by(chunk) {
+            let n = chunk.min(objects.len() - start);
+            enc.copy_buffer_to_buffer(
+                &staged.buffer,
+                start as u64 * in_bytes,
+                &ws.input.buffer,
+                0,
+                n as u64 * in_bytes,
+            );
+            net.record_encoder(ctx, enc, self.kernel, ws, n)?;
+            let mut r = 0;
+            while r < n {
+                let obj = objects[start + r];
+                let len = (r..n).take_while(|&j| objects[start + j] == obj).count();
+                net.record_decoder(ctx, enc, self.kernel, ws, obj, r, len)?;
+                r += len;
+            }
+            sink(enc, start, n);
+        }
+        Ok(())
+    }
+
+    /// Runs every member on every crop (all crops of one call share one side). One command encoder; the crops
+    /// are split into chunks that fit the workspace budget ([`Self::memory_estimate`]).
+    pub fn forward(&self, ctx: &GpuContext, crops: &[Crop]) -> Result<ForwardOutput> {
+        let res = self.check_crops(crops)?;
+        let per_out = HEAD_CHANNELS * res * res;
+        let (order, staged) = Self::sorted_inputs(ctx, crops)?;
+        let objects: Vec<usize> = order.iter().map(|&i| crops[i].object).collect();
+        let outputs = (0..self.len())
+            .map(|m| GpuBuffer::<f32>::zeroed(ctx, &format!("member{m} outputs"), crops.len() * per_out))
+            .collect::<Result<Vec<_>>>()?;
+        let (guard, chunk) = self.workspace_for(ctx, res, crops.len())?;
+        let ws = guard.as_ref().ok_or_else(|| Error::invalid("workspace", "missing"))?;
         ctx.checked("query-net forward", || -> Result<()> {
             let mut enc = ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("forward") });
-            for (m, net) in self.query.iter().enumerate() {
-                for start in (0..crops.len()).step_by(chunk) {
-                    let n = chunk.min(crops.len() - start);
-                    let b = (3 * p * 4) as u64;
-                    enc.copy_buffer_to_buffer(&staged.buffer, start as u64 * b, &ws.input.buffer, 0, n as u64 * b);
-                    net.record_encoder(ctx, &mut enc, self.kernel, ws, n)?;
-                    let mut r = 0;
-                    while r < n {
-                        let obj = crops[order[start + r]].object;
-                        let len = (r..n).take_while(|&j| crops[order[start + j]].object == obj).count();
-                        net.record_decoder(ctx, &mut enc, self.kernel, ws, obj, r, len)?;
-                        r += len;
-                    }
-                    let ob = (per_out * 4) as u64;
+            let ob = (per_out * 4) as u64;
+            for (m, out) in outputs.iter().enumerate() {
+                self.record_member(ctx, &mut enc, m, ws, &staged, &objects, chunk, &mut |enc, start, n| {
                     for j in 0..n {
                         enc.copy_buffer_to_buffer(
                             &ws.out.buffer,
                             j as u64 * ob,
-                            &outputs[m].buffer,
+                            &out.buffer,
                             order[start + j] as u64 * ob,
                             ob,
                         );
                     }
-                }
+                })?;
             }
             ctx.queue.submit([enc.finish()]);
             Ok(())
@@ -274,90 +444,95 @@ impl Ensemble {
         Ok(ForwardOutput { res, n_crops: crops.len(), members: outputs })
     }
 
-    /// SurfEmb's 4-rotation test-time ensemble (`infer_cnn`): each crop also rotated by 90°, 180° and 270°
-    /// (`utils.rotate_batch`), outputs rotated back and averaged (logits and queries alike). Host outputs
-    /// `[member][crop]`.
-    pub fn forward_rotation_ensemble(&self, ctx: &GpuContext, crops: &[Crop]) -> Result<Vec<Vec<CropOutput>>> {
-        let res = crops.first().map_or(0, |c| ((c.input.len() / 3) as f64).sqrt() as usize);
-        let rotated: Vec<Vec<f32>> =
-            crops.iter().flat_map(|c| (0..4).map(move |k| rotate_chw(c.input, 3, res, k))).collect();
-        let rcrops: Vec<Crop> =
-            rotated.iter().enumerate().map(|(i, x)| Crop { object: crops[i / 4].object, input: x }).collect();
-        let out = self.forward(ctx, &rcrops)?.read(ctx)?;
-        Ok(out
-            .into_iter()
-            .map(|member| {
-                member
-                    .chunks_exact(4)
-                    .map(|four| {
-                        let p = res * res;
-                        let mut mask = vec![0f32; p];
-                        let mut query = vec![0f32; p * 12];
-                        for (k, o) in four.iter().enumerate() {
-                            let m = rotate_back_hwc(&o.mask_logits, 1, res, k);
-                            let q = rotate_back_hwc(&o.query, 12, res, k);
-                            mask.iter_mut().zip(&m).for_each(|(a, b)| *a += b / 4.0);
-                            query.iter_mut().zip(&q).for_each(|(a, b)| *a += b / 4.0);
-                        }
-                        CropOutput { mask_logits: mask, query }
-                    })
-                    .collect()
-            })
-            .collect())
+    /// SurfEmb's 4-rotation test-time ensemble (`infer_cnn`, spec §4.2) on the device, in one command encoder:
+    /// each crop rotated by 0°, 90°, 180° and 270° as `utils.rotate_batch` does (shaders/nets/rotate.wgsl), all
+    /// 4B crops through every member, the outputs rotated back and averaged (mask logits and queries alike, not
+    /// probabilities). Outputs as [`Self::forward`]'s, B crops per member. The workspace budget applies to 4B crops.
+    pub fn forward_rotation_ensemble_device(&self, ctx: &GpuContext, crops: &[Crop]) -> Result<ForwardOutput> {
+        let res = self.check_crops(crops)?;
+        let b = crops.len();
+        let per_out = HEAD_CHANNELS * res * res;
+        let (order, staged) = Self::sorted_inputs(ctx, crops)?;
+        // Sorted crop s's rotation k is staged crop 4s + k: groups of one object stay contiguous.
+        let objects: Vec<usize> = order.iter().flat_map(|&i| [crops[i].object; 4]).collect();
+        let rotated = GpuBuffer::<f32>::zeroed(ctx, "rotated inputs", 4 * b * 3 * res * res)?;
+        let four = GpuBuffer::<f32>::zeroed(ctx, "rotated outputs", 4 * b * per_out)?;
+        let mean = GpuBuffer::<f32>::zeroed(ctx, "rotation mean", b * per_out)?;
+        let outputs = (0..self.len())
+            .map(|m| GpuBuffer::<f32>::zeroed(ctx, &format!("member{m} outputs"), b * per_out))
+            .collect::<Result<Vec<_>>>()?;
+        let (guard, chunk) = self.workspace_for(ctx, res, 4 * b)?;
+        let ws = guard.as_ref().ok_or_else(|| Error::invalid("workspace", "missing"))?;
+        ctx.checked("rotation-ensemble forward", || -> Result<()> {
+            let mut enc =
+                ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("rotation forward") });
+            rotate::record_rotate_inputs(ctx, &mut enc, &staged.buffer, &rotated.buffer, 3, res, b)?;
+            let ob = (per_out * 4) as u64;
+            for (m, out) in outputs.iter().enumerate() {
+                self.record_member(ctx, &mut enc, m, ws, &rotated, &objects, chunk, &mut |enc, start, n| {
+                    enc.copy_buffer_to_buffer(&ws.out.buffer, 0, &four.buffer, start as u64 * ob, n as u64 * ob);
+                })?;
+                rotate::record_rotation_average(ctx, &mut enc, &four.buffer, &mean.buffer, res, b)?;
+                for (s, &i) in order.iter().enumerate() {
+                    enc.copy_buffer_to_buffer(&mean.buffer, s as u64 * ob, &out.buffer, i as u64 * ob, ob);
+                }
+            }
+            ctx.queue.submit([enc.finish()]);
+            Ok(())
+        })??;
+        Ok(ForwardOutput { res, n_crops: b, members: outputs })
     }
 
-    /// Keys of object `obj` for normalised points (n×3), one device buffer (n×12) per member.
+    /// [`Self::forward_rotation_ensemble_device`], read back: `[member][crop]`.
+    pub fn forward_rotation_ensemble(&self, ctx: &GpuContext, crops: &[Crop]) -> Result<Vec<Vec<CropOutput>>> {
+        self.forward_rotation_ensemble_device(ctx, crops)?.read(ctx)
+    }
+
+    /// Keys of object `obj` for normalised points (n×3), one fresh device buffer (n×12) per member (not cached;
+    /// see [`Self::cache_keys`]).
     pub fn keys(&self, ctx: &GpuContext, obj: usize, points: &[f32]) -> Result<Vec<GpuBuffer<f32>>> {
         if obj >= self.n_objects {
             return Err(Error::invalid("object index", format!("{obj} ≥ {} objects", self.n_objects)));
         }
         self.keys.iter().map(|k| k[obj].keys(ctx, self.kernel, points)).collect()
     }
-}
 
-/// Source pixel (row, col) of rotation k's output pixel (i, j), as SurfEmb's `rotate_batch` builds it:
-/// k=1 `flip(x, rows).T`, k=2 `flip(x, both)`, k=3 `flip(x, cols).T`.
-fn rot_src(i: usize, j: usize, n: usize, k: usize) -> (usize, usize) {
-    match k {
-        0 => (i, j),
-        1 => (n - 1 - j, i),
-        2 => (n - 1 - i, n - 1 - j),
-        _ => (j, n - 1 - i),
-    }
-}
-
-/// `rotate_batch_back`'s source pixel: k=1 `flip(o, cols).T`, k=2 `flip(o, both)`, k=3 `flip(o, rows).T`.
-fn rot_back_src(i: usize, j: usize, n: usize, k: usize) -> (usize, usize) {
-    match k {
-        0 => (i, j),
-        1 => (j, n - 1 - i),
-        2 => (n - 1 - i, n - 1 - j),
-        _ => (n - 1 - j, i),
-    }
-}
-
-/// Rotation k of a CHW image of side n.
-pub fn rotate_chw(x: &[f32], c: usize, n: usize, k: usize) -> Vec<f32> {
-    let mut y = vec![0f32; c * n * n];
-    for ch in 0..c {
-        for i in 0..n {
-            for j in 0..n {
-                let (si, sj) = rot_src(i, j, n, k);
-                y[(ch * n + i) * n + j] = x[(ch * n + si) * n + sj];
-            }
+    /// Keys of object `obj`'s surface samples (normalised, n×3) for every member, computed once and kept on the
+    /// device: a later call with the same points returns the cached buffers (n×12 per member) without running
+    /// the key net; other points replace them.
+    pub fn cache_keys(&mut self, ctx: &GpuContext, obj: usize, points_normalised: &[f32]) -> Result<&[GpuBuffer<f32>]> {
+        if self.key_cache.get(&obj).is_none_or(|c| c.points != points_normalised) {
+            let members = self.keys(ctx, obj, points_normalised)?;
+            self.key_evaluations += members.len() as u64;
+            self.key_cache.insert(obj, CachedKeys { points: points_normalised.to_vec(), members });
         }
+        self.key_cache.get(&obj).map(|c| c.members.as_slice()).ok_or_else(|| Error::invalid("key cache", "missing"))
     }
-    y
-}
 
-/// Inverse rotation k of an HWC map (c values per pixel) of side n.
-pub fn rotate_back_hwc(x: &[f32], c: usize, n: usize, k: usize) -> Vec<f32> {
-    let mut y = vec![0f32; c * n * n];
-    for i in 0..n {
-        for j in 0..n {
-            let (si, sj) = rot_back_src(i, j, n, k);
-            y[(i * n + j) * c..(i * n + j + 1) * c].copy_from_slice(&x[(si * n + sj) * c..(si * n + sj + 1) * c]);
-        }
+    /// Member `member`'s cached keys of object `obj` (n×12 on the device), if [`Self::cache_keys`] made them.
+    pub fn cached_keys(&self, member: usize, obj: usize) -> Option<&GpuBuffer<f32>> {
+        self.key_cache.get(&obj).and_then(|c| c.members.get(member))
     }
-    y
+
+    /// Member `member`'s cached keys of object `obj`, read to the host: n×12 row-major.
+    pub fn read_cached_keys(&self, ctx: &GpuContext, member: usize, obj: usize) -> Result<Vec<f32>> {
+        if member >= self.len() {
+            return Err(Error::invalid("member index", format!("{member} ≥ {} members", self.len())));
+        }
+        self.cached_keys(member, obj)
+            .ok_or_else(|| {
+                Error::invalid("key cache", format!("keys of object {obj} are not cached; call Ensemble::cache_keys"))
+            })?
+            .read(ctx)
+    }
+
+    /// How many per-member key-net evaluations [`Self::cache_keys`] has run (a hit adds none).
+    pub fn key_evaluations(&self) -> u64 {
+        self.key_evaluations
+    }
+
+    /// Frees every cached key buffer.
+    pub fn clear_key_cache(&mut self) {
+        self.key_cache.clear();
+    }
 }

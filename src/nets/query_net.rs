@@ -111,6 +111,20 @@ impl Workspace {
         })
     }
 
+    /// Device bytes one crop of side `res` needs (what [`Workspace::new`] allocates per crop): at 224² about
+    /// 83 MB, dominated by the full-resolution 128-channel upsample and the 64-channel `conv_original_size`.
+    pub fn bytes_per_crop(res: usize) -> u64 {
+        let s = |div: usize| (res / div) * (res / div);
+        let elems = 3 * s(1) // input
+            + 64 * s(2) + 64 * s(4) + 128 * s(8) + 256 * s(16) + 512 * s(32) // skips
+            + 4 * 64 * s(4) // pool, tmp, blk, idn
+            + 512 * s(32) // s4
+            + 320 * s(2) + 320 * s(4) + 640 * s(8) + 768 * s(16) // cat
+            + 512 * s(16) + 256 * s(8) + 256 * s(4) + 128 * s(2) // ups
+            + max_activation_elems(res) + 64 * s(1) + HEAD_CHANNELS * s(1); // full, orig, out
+        4 * elems as u64
+    }
+
     /// Device bytes held.
     pub fn bytes(&self) -> u64 {
         let mut b = self.input.bytes() + self.pool.bytes() + self.tmp.bytes() + self.blk.bytes() + self.idn.bytes();

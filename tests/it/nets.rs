@@ -10,7 +10,7 @@ use posemble::nets::conv::{record_conv, Activation, ConvCall, ConvKernel, GpuCon
 use posemble::nets::cpu::{self, rel_l2, Act};
 use posemble::nets::resample::{record_resample, Resample, ResampleCall};
 use posemble::nets::weights::{self, Conv, MemberWeights, StateDict, Tensor};
-use posemble::nets::{init, torch_ckpt, Crop, Ensemble};
+use posemble::nets::{init, rotate, torch_ckpt, Crop, Ensemble};
 use posemble::rng::{mix32, CounterRng};
 use posemble::Error;
 
@@ -392,6 +392,153 @@ fn ensemble_forward_matches_reference_chunked_and_grouped() {
     let mem = ens.memory(ctx);
     assert_eq!(mem.workspace_chunk, 2);
     assert!(mem.weights_bytes_per_member[0] > 4 * 17_000_000);
+}
+
+fn run_rotate(inputs: bool, x: &[f32], n: usize, n_crops: usize) -> Vec<f32> {
+    let ctx = ctx();
+    let out_len = if inputs { 4 * n_crops * 3 * n * n } else { n_crops * 13 * n * n };
+    let xb = GpuBuffer::from_slice(ctx, "x", x).expect("x");
+    let yb = GpuBuffer::filled(ctx, "y", out_len, f32::NAN).expect("y");
+    let mut enc = ctx.device.create_command_encoder(&Default::default());
+    if inputs {
+        rotate::record_rotate_inputs(ctx, &mut enc, &xb.buffer, &yb.buffer, 3, n, n_crops).expect("record");
+    } else {
+        rotate::record_rotation_average(ctx, &mut enc, &xb.buffer, &yb.buffer, n, n_crops).expect("record");
+    }
+    ctx.queue.submit([enc.finish()]);
+    yb.read(ctx).expect("read")
+}
+
+#[test]
+fn rotation_kernels_match_reference() {
+    // Hand case: [[1, 2], [3, 4]] rotated 90° clockwise (torch.rot90 k = 3, SurfEmb's rotation 1) is [[3, 1], [4, 2]].
+    let x: Vec<f32> = (0..12).map(|v| [1.0, 2.0, 3.0, 4.0][v % 4]).collect();
+    let y = run_rotate(true, &x, 2, 1);
+    assert_eq!(y[12..16], [3.0, 1.0, 4.0, 2.0]);
+    assert_eq!(y[24..28], [4.0, 3.0, 2.0, 1.0]);
+    assert_eq!(y[36..40], [2.0, 4.0, 1.0, 3.0]);
+    // Seeded inputs above one workgroup, odd side; outputs poisoned with NaN.
+    let mut rng = CounterRng::new(common::seed("rotation_kernels_match_reference"), [0; 3]);
+    let (n, b) = (37, 2);
+    let x = rand_vec(&mut rng, b * 3 * n * n, 2.0);
+    assert_eq!(run_rotate(true, &x, n, b), cpu::rotate_inputs(&x, 3, n), "rotated inputs (a permutation: exact)");
+    let o = rand_vec(&mut rng, 4 * b * 13 * n * n, 3.0);
+    let got = run_rotate(false, &o, n, b);
+    let want = cpu::rotation_average(&o, n);
+    let e = rel_l2(&got, &want);
+    assert!(e <= 1e-7, "rotation average: rel L2 {e}");
+}
+
+#[test]
+fn memory_budget_chunks_and_rotation_ensemble_on_device() {
+    let ctx = ctx();
+    let seed = common::seed("memory_budget_chunks_and_rotation_ensemble_on_device");
+    let member = init::init_member(seed, 0, 2);
+    let mut rng = CounterRng::new(seed, [5, 0, 0]);
+    let res = 32;
+    let inputs: Vec<Vec<f32>> = (0..2).map(|_| rand_vec(&mut rng, 3 * res * res, 2.0)).collect();
+    let objs = [1usize, 0];
+    // The 8 rotated crops (crop b's rotation k at 4b + k), through the plain forward in one chunk.
+    let rotated: Vec<Vec<f32>> = inputs
+        .iter()
+        .flat_map(|x| cpu::rotate_inputs(x, 3, res).chunks_exact(3 * res * res).map(|c| c.to_vec()).collect::<Vec<_>>())
+        .collect();
+    let rcrops: Vec<Crop> = rotated.iter().enumerate().map(|(i, x)| Crop { object: objs[i / 4], input: x }).collect();
+    let big = Ensemble::new(ctx, std::slice::from_ref(&member)).expect("upload");
+    let one_chunk = big.forward(ctx, &rcrops).expect("forward").members[0].read(ctx).expect("read");
+    assert_eq!(big.memory(ctx).last_forward_chunks, 1);
+    // A budget of 3 crops: 3 chunks, bit-identical outputs.
+    let per = posemble::nets::query_net::Workspace::bytes_per_crop(res);
+    let small = Ensemble::new(ctx, std::slice::from_ref(&member)).expect("upload").with_memory_budget(3 * per + 100);
+    let est = small.memory_estimate(ctx, res, 8).expect("estimate");
+    assert_eq!((est.chunk, est.chunks, est.workspace_bytes), (3, 3, 3 * per));
+    assert_eq!(est.total_bytes, est.weights_bytes + 3 * per + 8 * 4 * (3 + 13) * (res * res) as u64);
+    let chunked = small.forward(ctx, &rcrops).expect("forward").members[0].read(ctx).expect("read");
+    let mem = small.memory(ctx);
+    assert_eq!((mem.last_forward_chunks, mem.workspace_chunk), (3, 3));
+    assert_eq!(mem.workspace_bytes, 3 * per, "bytes_per_crop agrees with what Workspace::new allocates");
+    assert!(one_chunk.iter().zip(&chunked).all(|(a, b)| a.to_bits() == b.to_bits()), "chunked outputs differ");
+    // The rotation ensemble on the device (the 8 rotated crops straddle the chunks) against the f64 average of
+    // the plain forward's outputs; crop order 1, 0 is regrouped by object and restored.
+    let crops: Vec<Crop> = inputs.iter().zip(objs).map(|(x, object)| Crop { object, input: x }).collect();
+    let rot = small.forward_rotation_ensemble(ctx, &crops).expect("rotation ensemble");
+    assert_eq!(small.memory(ctx).last_forward_chunks, 3);
+    let want = cpu::rotation_average(&one_chunk, res);
+    let p13 = 13 * res * res;
+    for b in 0..2 {
+        let e = rel_l2(&head_of(&rot[0][b]), &want[b * p13..(b + 1) * p13]);
+        assert!(e <= 1e-7, "crop {b}: device rotation ensemble vs reference average: rel L2 {e}");
+    }
+    // Not even one crop fits: a clear error.
+    let tiny = small.with_memory_budget(per - 1);
+    let e = tiny.forward(ctx, &crops[..1]).err().expect("over budget accepted");
+    assert!(e.to_string().contains("budget") && e.to_string().contains(&per.to_string()), "{e}");
+    // At 224² one crop needs about 83 MB of workspace; the default budget (≤ 1 GiB) holds at least a few.
+    let est = big.memory_estimate(ctx, 224, 16).expect("estimate 224");
+    assert!((80_000_000..86_000_000).contains(&est.workspace_bytes_per_crop), "{est:?}");
+    assert!(est.chunk >= 1 && est.workspace_bytes <= big.workspace_budget_bytes(ctx), "{est:?}");
+}
+
+#[test]
+fn key_cache_computes_once_and_matches_fresh_keys() {
+    let ctx = ctx();
+    let seed = common::seed("key_cache_computes_once_and_matches_fresh_keys");
+    let members: Vec<MemberWeights> = (0..2).map(|m| init::init_member(seed, m, 2)).collect();
+    let mut ens = Ensemble::new(ctx, &members).expect("upload");
+    let mut rng = CounterRng::new(seed, [1, 0, 0]);
+    let n = 300; // above one workgroup of 64 points
+    let pts = rand_vec(&mut rng, 3 * n, 0.9);
+    assert!(ens.cached_keys(0, 1).is_none());
+    assert!(ens.read_cached_keys(ctx, 0, 1).expect_err("not cached").to_string().contains("cache_keys"));
+    assert_eq!(ens.cache_keys(ctx, 1, &pts).expect("cache").len(), 2);
+    assert_eq!(ens.key_evaluations(), 2, "one evaluation per member");
+    ens.cache_keys(ctx, 1, &pts).expect("cache again");
+    assert_eq!(ens.key_evaluations(), 2, "a second call with the same points recomputes nothing");
+    let fresh = ens.keys(ctx, 1, &pts).expect("keys");
+    for (m, f) in fresh.iter().enumerate() {
+        let cached = ens.read_cached_keys(ctx, m, 1).expect("read");
+        assert_eq!(cached.len(), n * 12);
+        assert_eq!(cached, f.read(ctx).expect("read"), "member {m}: cached keys differ from fresh ones");
+        let e = rel_l2(&cached, &cpu::siren(&members[m].sirens[1], &pts));
+        assert!(e <= TOL, "member {m}: keys vs f64 reference {e}");
+    }
+    assert_eq!(ens.memory(ctx).key_cache_bytes, 2 * (n * 12 * 4) as u64);
+    // Other points replace the entry; another object adds one.
+    ens.cache_keys(ctx, 1, &pts[..3 * 100]).expect("other points");
+    assert_eq!((ens.key_evaluations(), ens.cached_keys(1, 1).map(|b| b.len())), (4, Some(100 * 12)));
+    ens.cache_keys(ctx, 0, &pts).expect("object 0");
+    assert_eq!(ens.key_evaluations(), 6);
+    assert!(ens.cache_keys(ctx, 2, &pts).is_err(), "object out of range");
+    assert!(ens.read_cached_keys(ctx, 2, 0).is_err(), "member out of range");
+    ens.clear_key_cache();
+    assert!(ens.cached_keys(0, 0).is_none());
+}
+
+/// The full-size check: one 224² crop against the f64 reference. About 29 GFLOP each way: minutes on lavapipe in
+/// the debug profile, so it is ignored in the suite; run it with
+/// `cargo test --test it -- --ignored nets::full_size_224`.
+#[test]
+#[ignore = "minutes on lavapipe; run with --ignored"]
+fn full_size_224_forward_matches_reference() {
+    let ctx = ctx();
+    let seed = common::seed("full_size_224_forward_matches_reference");
+    let member = init::init_member(seed, 0, 1);
+    let mut rng = CounterRng::new(seed, [2, 0, 0]);
+    let res = 224;
+    let x = rand_vec(&mut rng, 3 * res * res, 2.0);
+    let ens = Ensemble::new(ctx, std::slice::from_ref(&member)).expect("upload");
+    let t = std::time::Instant::now();
+    let out = ens.forward(ctx, &[Crop { object: 0, input: &x }]).expect("forward").read(ctx).expect("read");
+    let t_gpu = t.elapsed().as_secs_f64();
+    let t = std::time::Instant::now();
+    let r = cpu::query_net(&member, 0, &Act::from_f32(3, res, res, &x));
+    let t_cpu = t.elapsed().as_secs_f64();
+    let e = rel_l2(&head_of(&out[0][0]), &act_to_head(&r));
+    eprintln!(
+        "224²: {:.1} GFLOP; GPU {t_gpu:.1} s, CPU f64 reference {t_cpu:.1} s; rel L2 {e:.2e}",
+        ens.flops_per_crop(res) as f64 / 1e9
+    );
+    assert!(e <= TOL, "224² forward vs f64 reference: rel L2 {e}");
 }
 
 #[test]
