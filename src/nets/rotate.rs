@@ -2,11 +2,12 @@
 //! [`record_rotate_inputs`] turns B normalised crops into the 4B rotated crops the query net runs on (crop b's
 //! rotation k at index 4b + k), and [`record_rotation_average`] rotates the 4B head outputs back and averages each
 //! group of four (mask logits and queries alike, as SurfEmb does). The f64 references are
-//! [`super::cpu::rotate_inputs`] and [`super::cpu::rotation_average`].
+//! [`super::cpu::rotate_inputs`] and [`super::cpu::rotation_average`]. Crops are split into groups whose ranges fit
+//! one storage binding each.
 
 use crate::gpu::pipeline::Binding;
 use crate::gpu::split::workgroup_grid;
-use crate::gpu::GpuContext;
+use crate::gpu::{GpuContext, WorkLimits};
 use crate::{Error, Result};
 use wgpu::util::DeviceExt;
 
@@ -19,19 +20,43 @@ struct Params {
     _pad: u32,
 }
 
+/// Crops `start..start + n` of `per` bytes each in `b`, as one binding.
+fn range(b: &wgpu::Buffer, per: u64, start: usize, n: usize) -> Result<wgpu::BindingResource<'_>> {
+    let size =
+        std::num::NonZeroU64::new(per * n as u64).ok_or_else(|| Error::invalid("rotation ensemble", "empty crop"))?;
+    Ok(wgpu::BindingResource::Buffer(wgpu::BufferBinding { buffer: b, offset: per * start as u64, size: Some(size) }))
+}
+
+/// Dispatches `entry` over crops `0..n_crops`, in groups whose input (`x_crop_bytes` per crop) and output
+/// (`y_crop_bytes` per crop) ranges each fit one binding of `limits`; a group's bindings start at its first crop.
+#[allow(clippy::too_many_arguments)]
 fn record(
     ctx: &GpuContext,
     enc: &mut wgpu::CommandEncoder,
-    entry: &str,
-    name: &'static str,
-    x: &wgpu::Buffer,
-    y: &wgpu::Buffer,
+    (entry, name): (&str, &'static str),
+    (x, x_crop_bytes): (&wgpu::Buffer, u64),
+    (y, y_crop_bytes): (&wgpu::Buffer, u64),
     p: Params,
-    total: usize,
+    threads_per_crop: u64,
+    n_crops: usize,
+    limits: &WorkLimits,
 ) -> Result<()> {
-    let total = u32::try_from(total).map_err(|_| {
-        Error::invalid("rotation ensemble", format!("{total} elements exceed a u32 index; split the batch"))
-    })?;
+    let per = x_crop_bytes.max(y_crop_bytes);
+    let by_index = u32::MAX as u64 / threads_per_crop.max(1);
+    let group = (limits.max_binding_bytes / per).min(by_index) as usize;
+    if group == 0 {
+        return Err(Error::gpu(
+            "rotation ensemble",
+            format!("one crop needs a {per}-byte binding, above the {}-byte limit", limits.max_binding_bytes),
+        ));
+    }
+    let align = limits.binding_offset_alignment.max(1) as u64;
+    if group < n_crops && (x_crop_bytes % align != 0 || y_crop_bytes % align != 0) {
+        return Err(Error::gpu(
+            "rotation ensemble",
+            format!("{n_crops} crops need splitting, but a crop's {x_crop_bytes}/{y_crop_bytes} bytes are not multiples of the {align}-byte binding alignment"),
+        ));
+    }
     let k = ctx.pipelines.kernel(
         &ctx.device,
         name,
@@ -39,25 +64,29 @@ fn record(
         entry,
         &[Binding::StorageRead, Binding::StorageReadWrite, Binding::Uniform],
     );
-    let params = ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-        label: Some("rotate params"),
-        contents: bytemuck::bytes_of(&p),
-        usage: wgpu::BufferUsages::UNIFORM,
-    });
-    let bind = ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
-        label: Some("rotate bind"),
-        layout: &k.layout,
-        entries: &[
-            wgpu::BindGroupEntry { binding: 0, resource: x.as_entire_binding() },
-            wgpu::BindGroupEntry { binding: 1, resource: y.as_entire_binding() },
-            wgpu::BindGroupEntry { binding: 2, resource: params.as_entire_binding() },
-        ],
-    });
-    let (gx, gy) = workgroup_grid(total.div_ceil(64), &ctx.work_limits);
-    let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some(name), timestamp_writes: None });
-    pass.set_pipeline(&k.pipeline);
-    pass.set_bind_group(0, &bind, &[]);
-    pass.dispatch_workgroups(gx, gy, 1);
+    for start in (0..n_crops).step_by(group) {
+        let n = group.min(n_crops - start);
+        let params = ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("rotate params"),
+            contents: bytemuck::bytes_of(&Params { n_crops: n as u32, ..p }),
+            usage: wgpu::BufferUsages::UNIFORM,
+        });
+        let bind = ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("rotate bind"),
+            layout: &k.layout,
+            entries: &[
+                wgpu::BindGroupEntry { binding: 0, resource: range(x, x_crop_bytes, start, n)? },
+                wgpu::BindGroupEntry { binding: 1, resource: range(y, y_crop_bytes, start, n)? },
+                wgpu::BindGroupEntry { binding: 2, resource: params.as_entire_binding() },
+            ],
+        });
+        let (gx, gy) = workgroup_grid((threads_per_crop * n as u64).div_ceil(64) as u32, limits);
+        let mut pass =
+            enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some(name), timestamp_writes: None });
+        pass.set_pipeline(&k.pipeline);
+        pass.set_bind_group(0, &bind, &[]);
+        pass.dispatch_workgroups(gx, gy, 1);
+    }
     Ok(())
 }
 
@@ -72,8 +101,25 @@ pub fn record_rotate_inputs(
     n: usize,
     n_crops: usize,
 ) -> Result<()> {
-    let p = Params { n: n as u32, n_crops: n_crops as u32, channels: channels as u32, _pad: 0 };
-    record(ctx, enc, "rotate_inputs", "nets/rotate.inputs", x, y, p, 4 * n_crops * channels * n * n)
+    record_rotate_inputs_with_limits(ctx, enc, x, y, channels, n, n_crops, &ctx.work_limits)
+}
+
+/// As [`record_rotate_inputs`], split by `limits` (lower than the device's in tests of the split path).
+#[allow(clippy::too_many_arguments)]
+pub fn record_rotate_inputs_with_limits(
+    ctx: &GpuContext,
+    enc: &mut wgpu::CommandEncoder,
+    x: &wgpu::Buffer,
+    y: &wgpu::Buffer,
+    channels: usize,
+    n: usize,
+    n_crops: usize,
+    limits: &WorkLimits,
+) -> Result<()> {
+    let p = Params { n: n as u32, n_crops: 0, channels: channels as u32, _pad: 0 };
+    let crop = (channels * n * n) as u64;
+    let names = ("rotate_inputs", "nets/rotate.inputs");
+    record(ctx, enc, names, (x, 4 * crop), (y, 16 * crop), p, 4 * crop, n_crops, limits)
 }
 
 /// Records the average of `4·n_crops` head outputs in `x` (13·n² each: mask plane, then n²×12 queries), each
@@ -86,6 +132,21 @@ pub fn record_rotation_average(
     n: usize,
     n_crops: usize,
 ) -> Result<()> {
-    let p = Params { n: n as u32, n_crops: n_crops as u32, channels: 13, _pad: 0 };
-    record(ctx, enc, "average", "nets/rotate.average", x, y, p, n_crops * 13 * n * n)
+    record_rotation_average_with_limits(ctx, enc, x, y, n, n_crops, &ctx.work_limits)
+}
+
+/// As [`record_rotation_average`], split by `limits`.
+pub fn record_rotation_average_with_limits(
+    ctx: &GpuContext,
+    enc: &mut wgpu::CommandEncoder,
+    x: &wgpu::Buffer,
+    y: &wgpu::Buffer,
+    n: usize,
+    n_crops: usize,
+    limits: &WorkLimits,
+) -> Result<()> {
+    let p = Params { n: n as u32, n_crops: 0, channels: 13, _pad: 0 };
+    let head = (13 * n * n) as u64;
+    let names = ("average", "nets/rotate.average");
+    record(ctx, enc, names, (x, 16 * head), (y, 4 * head), p, head, n_crops, limits)
 }

@@ -394,16 +394,24 @@ fn ensemble_forward_matches_reference_chunked_and_grouped() {
     assert!(mem.weights_bytes_per_member[0] > 4 * 17_000_000);
 }
 
-fn run_rotate(inputs: bool, x: &[f32], n: usize, n_crops: usize) -> Vec<f32> {
+/// The rotation kernels on `n_crops` crops of side `n` (input rotation when `inputs`, else the average), the output
+/// poisoned with NaN; `max_binding_bytes` lowers the split limit.
+fn run_rotate(inputs: bool, x: &[f32], n: usize, n_crops: usize, max_binding_bytes: Option<u64>) -> Vec<f32> {
     let ctx = ctx();
+    let limits = match max_binding_bytes {
+        Some(b) => ctx.with_work_limits(posemble::gpu::WorkLimits { max_binding_bytes: b, ..ctx.work_limits }),
+        None => ctx.work_limits,
+    };
     let out_len = if inputs { 4 * n_crops * 3 * n * n } else { n_crops * 13 * n * n };
     let xb = GpuBuffer::from_slice(ctx, "x", x).expect("x");
     let yb = GpuBuffer::filled(ctx, "y", out_len, f32::NAN).expect("y");
     let mut enc = ctx.device.create_command_encoder(&Default::default());
     if inputs {
-        rotate::record_rotate_inputs(ctx, &mut enc, &xb.buffer, &yb.buffer, 3, n, n_crops).expect("record");
+        rotate::record_rotate_inputs_with_limits(ctx, &mut enc, &xb.buffer, &yb.buffer, 3, n, n_crops, &limits)
+            .expect("record");
     } else {
-        rotate::record_rotation_average(ctx, &mut enc, &xb.buffer, &yb.buffer, n, n_crops).expect("record");
+        rotate::record_rotation_average_with_limits(ctx, &mut enc, &xb.buffer, &yb.buffer, n, n_crops, &limits)
+            .expect("record");
     }
     ctx.queue.submit([enc.finish()]);
     yb.read(ctx).expect("read")
@@ -413,7 +421,7 @@ fn run_rotate(inputs: bool, x: &[f32], n: usize, n_crops: usize) -> Vec<f32> {
 fn rotation_kernels_match_reference() {
     // Hand case: [[1, 2], [3, 4]] rotated 90° clockwise (torch.rot90 k = 3, SurfEmb's rotation 1) is [[3, 1], [4, 2]].
     let x: Vec<f32> = (0..12).map(|v| [1.0, 2.0, 3.0, 4.0][v % 4]).collect();
-    let y = run_rotate(true, &x, 2, 1);
+    let y = run_rotate(true, &x, 2, 1, None);
     assert_eq!(y[12..16], [3.0, 1.0, 4.0, 2.0]);
     assert_eq!(y[24..28], [4.0, 3.0, 2.0, 1.0]);
     assert_eq!(y[36..40], [2.0, 4.0, 1.0, 3.0]);
@@ -421,12 +429,21 @@ fn rotation_kernels_match_reference() {
     let mut rng = CounterRng::new(common::seed("rotation_kernels_match_reference"), [0; 3]);
     let (n, b) = (37, 2);
     let x = rand_vec(&mut rng, b * 3 * n * n, 2.0);
-    assert_eq!(run_rotate(true, &x, n, b), cpu::rotate_inputs(&x, 3, n), "rotated inputs (a permutation: exact)");
+    assert_eq!(run_rotate(true, &x, n, b, None), cpu::rotate_inputs(&x, 3, n), "rotated inputs (a permutation: exact)");
     let o = rand_vec(&mut rng, 4 * b * 13 * n * n, 3.0);
-    let got = run_rotate(false, &o, n, b);
+    let got = run_rotate(false, &o, n, b, None);
     let want = cpu::rotation_average(&o, n);
     let e = rel_l2(&got, &want);
     assert!(e <= 1e-7, "rotation average: rel L2 {e}");
+    // The split path: 3 crops of side 32 with bindings of 2 crops (groups 2 + 1, aligned offsets).
+    let (n, b) = (32, 3);
+    let x = rand_vec(&mut rng, b * 3 * n * n, 2.0);
+    let y = run_rotate(true, &x, n, b, Some(2 * 16 * 3 * (n * n) as u64));
+    assert_eq!(y, cpu::rotate_inputs(&x, 3, n), "rotated inputs, split");
+    let o = rand_vec(&mut rng, 4 * b * 13 * n * n, 3.0);
+    let got = run_rotate(false, &o, n, b, Some(2 * 16 * 13 * (n * n) as u64));
+    let e = rel_l2(&got, &cpu::rotation_average(&o, n));
+    assert!(e <= 1e-7, "rotation average, split: rel L2 {e}");
 }
 
 #[test]
