@@ -16,7 +16,12 @@
 //! One [`Ensemble::forward`] records every layer of every member and crop into a single command encoder (one
 //! dispatch per layer per member per run of crops that share an object), with no host round trip in between;
 //! crops are grouped by object and processed in chunks small enough that each activation fits one storage
-//! binding; intermediate buffers ([`query_net::Workspace`]) are reused across members, chunks and calls.
+//! binding and the workspace fits the memory budget ([`Ensemble::with_memory_budget`], default 1 GiB;
+//! [`Ensemble::memory_estimate`] says how a call will be split); intermediate buffers ([`query_net::Workspace`],
+//! about 83 MB per 224² crop) are reused across members, chunks and calls. SurfEmb's 4-rotation test-time
+//! ensemble runs on the device too ([`Ensemble::forward_rotation_ensemble_device`], kernels in [`rotate`]).
+//! Keys of an object's surface samples are computed once per member and kept on the device
+//! ([`Ensemble::cache_keys`], [`Ensemble::cached_keys`], [`Ensemble::read_cached_keys`]).
 //! The f64 reference of every layer and of both nets is [`cpu`].
 
 pub mod conv;
