@@ -13,6 +13,7 @@ pub const ALL: &[(&str, &str)] = &[
     ("hypotheses/p3p_solve.wgsl", P3P_SOLVE),
     ("hypotheses/generate.wgsl", HYPOTHESES_GENERATE),
     ("hypotheses/score.wgsl", HYPOTHESES_SCORE),
+    ("hypotheses/refine.wgsl", HYPOTHESES_REFINE),
     ("correspondence/batch.wgsl", CORRESPONDENCE_BATCH),
     ("correspondence/logz.wgsl", CORRESPONDENCE_LOGZ),
     ("correspondence/sample.wgsl", CORRESPONDENCE_SAMPLE),
@@ -38,6 +39,8 @@ pub const P3P_SOLVE: &str = include_str!("../../shaders/hypotheses/p3p_solve.wgs
 pub const HYPOTHESES_GENERATE: &str = include_str!("../../shaders/hypotheses/generate.wgsl");
 /// Hypothesis scoring with a per-cell z-buffer of projected surface samples.
 pub const HYPOTHESES_SCORE: &str = include_str!("../../shaders/hypotheses/score.wgsl");
+/// Refinement objective and gradient for a batch of (item, θ) evaluations (partial sums, then across workgroups).
+pub const HYPOTHESES_REFINE: &str = include_str!("../../shaders/hypotheses/refine.wgsl");
 /// Batch layouts (Item, Cell, Hyp) shared by the correspondence and hypothesis kernels.
 pub const CORRESPONDENCE_BATCH: &str = include_str!("../../shaders/correspondence/batch.wgsl");
 /// Fused tiled online log-sum-exp of query·key over all keys, per cell.

@@ -1,11 +1,14 @@
 //! The pose estimator: N members' network outputs for B detections of one object → per member and detection the
 //! best hypothesis (pose, score), its refined pose, counts (sampled, solved, pruned, scored), a reason when there
 //! is no pose, and stage timings. All items go through the GPU kernels as one batch: log Z, sampling, P3P +
-//! pruning, scoring; refinement runs per item afterwards.
+//! pruning, scoring. Refinement (§4.10) sets up each item (visible surface, log Z image), then runs every item's
+//! BFGS together, one GPU dispatch per step evaluating all items (or in f64 on the host, [`RefineBackend::Cpu`]).
+//! Depth refinement (§4.11) is optional: [`estimate_with_depth`] takes the sensor depth warped into each crop.
 
 use super::cpu::CpuHyp;
 use super::generate::{generate_gpu, status};
-use super::refine::{refine_pose, BfgsReport, RefineImages, RefineSurface};
+pub use super::refine::RefineBackend;
+use super::refine::{refine_depth, refine_poses, BfgsReport, RefineImages, RefineProblem, RefineSurface};
 use super::score::score_gpu;
 use crate::correspondence::logz::logz_gpu;
 use crate::correspondence::sample::sample_gpu;
@@ -61,6 +64,14 @@ pub struct DetectionInput<'a> {
     pub outputs: Vec<NetOutput<'a>>,
 }
 
+/// A detection's sensor depth warped into its crop (§4.11 step 2: M = (K_crop·K⁻¹)\[:2\], INTER_LINEAR), both res².
+pub struct DepthCrop<'a> {
+    /// Sensor depth, mm (depth_scale applied).
+    pub sensor_mm: &'a [f32],
+    /// The warped validity mask (depth > 0); a pixel counts only where it is exactly 1.
+    pub valid: &'a [f32],
+}
+
 /// Settings (SurfEmb's defaults except `n_hyp`, which SurfEmb samples but only scores 1 000 of).
 #[derive(Clone, Copy, Debug, serde::Serialize)]
 pub struct EstimatorConfig {
@@ -78,6 +89,11 @@ pub struct EstimatorConfig {
     pub refine: bool,
     /// Random keys in the refinement's log-partition image (SurfEmb: 4 096).
     pub refine_logz_samples: usize,
+    /// Where refinement evaluates its objective and gradient.
+    pub refine_backend: RefineBackend,
+    /// Run the depth refinement of §4.11 on detections given a [`DepthCrop`] (on the refined pose, else the
+    /// hypothesis).
+    pub depth_refine: bool,
     /// Seed of every random choice.
     pub seed: u64,
 }
@@ -92,6 +108,8 @@ impl Default for EstimatorConfig {
             mode: SelectMode::FourthPoint,
             refine: true,
             refine_logz_samples: 4096,
+            refine_backend: RefineBackend::Gpu,
+            depth_refine: false,
             seed: 0,
         }
     }
@@ -131,6 +149,10 @@ pub struct MemberEstimate {
     pub refine_note: Option<String>,
     /// BFGS report of the refinement.
     pub refine_report: Option<BfgsReport>,
+    /// The depth-refined pose (None when off, without depth, or failed; `depth_note` says why).
+    pub depth_refined: Option<Pose>,
+    /// Why depth refinement did not run or failed.
+    pub depth_note: Option<String>,
 }
 
 /// Stage timings of one call, seconds (GPU stages include waiting for the queue).
@@ -148,8 +170,12 @@ pub struct Timings {
     pub score_s: f64,
     /// Reading back and picking the best.
     pub select_s: f64,
-    /// Refinement of every item.
+    /// Refinement of every item (set-up and BFGS).
     pub refine_s: f64,
+    /// Of which the BFGS runs.
+    pub refine_bfgs_s: f64,
+    /// Depth refinement of every item.
+    pub depth_refine_s: f64,
 }
 
 /// Everything one call returns: `[detection][member]`.
@@ -224,9 +250,25 @@ pub fn estimate(
     detections: &[DetectionInput],
     cfg: &EstimatorConfig,
 ) -> Result<Estimates> {
+    estimate_with_depth(ctx, renderer, object, members, detections, &[], cfg)
+}
+
+/// [`estimate`] with sensor depth: `depth` is empty (no depth) or holds one entry per detection.
+pub fn estimate_with_depth(
+    ctx: &GpuContext,
+    renderer: &Renderer,
+    object: &ObjectModel,
+    members: &[MemberModel],
+    detections: &[DetectionInput],
+    depth: &[Option<DepthCrop>],
+    cfg: &EstimatorConfig,
+) -> Result<Estimates> {
     let mut timings = Timings::default();
     if members.is_empty() {
         return Err(Error::invalid("estimator members", "no members"));
+    }
+    if !depth.is_empty() && depth.len() != detections.len() {
+        return Err(Error::shape("estimator depth crops", &[detections.len()], &[depth.len()]));
     }
     let t0 = Instant::now();
     let mut grids: Vec<Grid> = Vec::new();
@@ -294,46 +336,128 @@ pub fn estimate(
             reason,
             refine_note: None,
             refine_report: None,
+            depth_refined: None,
+            depth_note: None,
         });
     }
     timings.select_s = t.elapsed().as_secs_f64();
     if cfg.refine {
         let t = Instant::now();
+        // Set-up per item; items whose set-up fails get a note and stay out of the BFGS batch.
+        let mut ready: Vec<(usize, usize, RefineSurface, Vec<f32>)> = Vec::new();
         for (di, det) in detections.iter().enumerate() {
-            for est in out[di].iter_mut() {
+            for (slot, est) in out[di].iter_mut().enumerate() {
                 let Some(pose) = est.pose else {
                     est.refine_note = Some("no pose to refine".into());
                     continue;
                 };
                 let mi = est.member;
-                match refine_one(
+                let net = &det.outputs[mi];
+                match refine_setup(
                     ctx,
                     renderer,
                     object,
                     &members[mi],
-                    &det.outputs[mi],
+                    net,
                     &det.k_crop,
                     &pose,
                     cfg,
                     mi,
                     det.detection_id,
                 ) {
-                    Ok((p, rep)) => {
-                        est.refined = Some(p);
-                        est.refine_report = Some(rep);
-                    }
+                    Ok((surface, logz)) => ready.push((di, slot, surface, logz)),
                     Err(e) => est.refine_note = Some(format!("refinement skipped: {e}")),
                 }
             }
         }
+        let problems: Vec<RefineProblem> = ready
+            .iter()
+            .map(|(di, slot, surface, logz)| {
+                let det = &detections[*di];
+                let net = &det.outputs[out[*di][*slot].member];
+                RefineProblem {
+                    images: RefineImages { res_px: net.res_px, queries: net.queries, logz },
+                    surface,
+                    k: det.k_crop,
+                    pose: out[*di][*slot].pose.unwrap_or_else(Pose::identity),
+                }
+            })
+            .collect();
+        let tb = Instant::now();
+        let results = refine_poses(ctx, &problems, cfg.refine_backend)?;
+        timings.refine_bfgs_s = tb.elapsed().as_secs_f64();
+        for ((di, slot, _, _), r) in ready.iter().zip(results) {
+            let est = &mut out[*di][*slot];
+            match r {
+                Ok((p, rep)) => {
+                    est.refined = Some(p);
+                    est.refine_report = Some(rep);
+                }
+                Err(e) => est.refine_note = Some(format!("refinement skipped: {e}")),
+            }
+        }
         timings.refine_s = t.elapsed().as_secs_f64();
+    }
+    if cfg.depth_refine {
+        let t = Instant::now();
+        for (di, det) in detections.iter().enumerate() {
+            for est in out[di].iter_mut() {
+                let Some(d) = depth.get(di).and_then(|d| d.as_ref()) else {
+                    est.depth_note = Some("no depth for this detection".into());
+                    continue;
+                };
+                let Some(base) = est.refined.or(est.pose) else {
+                    est.depth_note = Some("no pose to refine".into());
+                    continue;
+                };
+                match refine_depth_rendered(ctx, renderer, object.mesh, &det.outputs[est.member], &det.k_crop, &base, d)
+                {
+                    Ok(Some(p)) => est.depth_refined = Some(p),
+                    Ok(None) => est.depth_note = Some("no pixel with weight (pose kept, counted as failed)".into()),
+                    Err(e) => est.depth_note = Some(format!("depth refinement skipped: {e}")),
+                }
+            }
+        }
+        timings.depth_refine_s = t.elapsed().as_secs_f64();
     }
     Ok(Estimates { items: out, timings })
 }
 
-/// Refinement of one item: render the visible surface, build the log-partition image on the GPU, run BFGS.
+/// Depth refinement (§4.11) of `pose` for one member's output: renders the pose's depth in the crop and shifts t
+/// along the centroid ray by the median depth difference over the most confident pixels (w = ‖q‖·σ(mask logit)
+/// · rendered · valid). None when no pixel has weight.
+pub fn refine_depth_rendered(
+    ctx: &GpuContext,
+    renderer: &Renderer,
+    mesh: &GpuMesh,
+    net: &NetOutput,
+    k_crop: &Intrinsics,
+    pose: &Pose,
+    depth: &DepthCrop,
+) -> Result<Option<Pose>> {
+    let res = net.res_px;
+    let n = res * res;
+    if net.queries.len() != n * EMB_DIM || net.mask_logits.len() != n {
+        return Err(Error::shape("depth refinement net output", &[res, res], &[net.mask_logits.len()]));
+    }
+    let item = RenderItem { mesh, pose: *pose, instance_id: 1, albedo: [0.5; 3] };
+    let render = renderer.render(ctx, &[item], k_crop, res as u32, res as u32, &RenderOptions::default())?;
+    let rendered: Vec<f32> =
+        render.depth_mm.iter().zip(&render.instance).map(|(&z, &i)| if i == 1 { z } else { 0.0 }).collect();
+    let weights: Vec<f32> = (0..n)
+        .map(|p| {
+            let q = &net.queries[p * EMB_DIM..(p + 1) * EMB_DIM];
+            let norm = q.iter().map(|v| v * v).sum::<f32>().sqrt();
+            norm / (1.0 + (-net.mask_logits[p]).exp())
+        })
+        .collect();
+    refine_depth(pose, k_crop, res, depth.sensor_mm, depth.valid, &rendered, &weights)
+}
+
+/// Refinement set-up of one item: render the visible surface at the initial pose, its keys, and the
+/// log-partition image on the GPU.
 #[allow(clippy::too_many_arguments)]
-fn refine_one(
+fn refine_setup(
     ctx: &GpuContext,
     renderer: &Renderer,
     object: &ObjectModel,
@@ -344,7 +468,7 @@ fn refine_one(
     cfg: &EstimatorConfig,
     mi: usize,
     detection_id: u32,
-) -> Result<(Pose, BfgsReport)> {
+) -> Result<(RefineSurface, Vec<f32>)> {
     let res = net.res_px;
     let item = RenderItem { mesh: object.mesh, pose: *pose, instance_id: 1, albedo: [0.5; 3] };
     let render = renderer.render(ctx, &[item], k_crop, res as u32, res as u32, &RenderOptions::default())?;
@@ -359,7 +483,7 @@ fn refine_one(
         keys,
     };
     let logz = logz_image(ctx, net, member.keys, object, cfg, mi, detection_id)?;
-    refine_pose(RefineImages { res_px: res, queries: net.queries, logz: &logz }, &surface, k_crop, pose)
+    Ok((surface, logz))
 }
 
 /// logZ(p) over S keys drawn without replacement (a partial Fisher–Yates shuffle, like SurfEmb's randperm) for every

@@ -8,8 +8,10 @@ pub mod estimator;
 pub mod generate;
 pub mod p3p;
 pub mod refine;
+pub mod refine_gpu;
 pub mod score;
 
 pub use estimator::{
-    estimate, DetectionInput, Estimates, EstimatorConfig, KeyFn, MemberEstimate, MemberModel, ObjectModel,
+    estimate, estimate_with_depth, DepthCrop, DetectionInput, Estimates, EstimatorConfig, KeyFn, MemberEstimate,
+    MemberModel, ObjectModel, RefineBackend,
 };

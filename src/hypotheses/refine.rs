@@ -5,7 +5,9 @@
 //! the GPU log-sum-exp kernel; the objective E(θ) = −½·[mean_i q(π(X_i))·k_i − mean_i logZ(π(X_i))] (bilinear
 //! sampling with border clamping, as `grid_sample(align_corners=False, padding_mode='border')`) is minimised by
 //! BFGS with an Armijo line search over θ = (ω, t): R = exp(\[ω\]×)·R0, with its analytic gradient
-//! (∂(R y)/∂ω = −\[R y\]× J_l(ω)). The objective and gradient run on the CPU in f64 (N ≤ res² points).
+//! (∂(R y)/∂ω = −\[R y\]× J_l(ω)). The objective and gradient run either in the WGSL kernel of
+//! shaders/hypotheses/refine.wgsl (f32; all items of a call batched per BFGS step, see [`refine_poses`]) or on the
+//! host in f64 ([`Objective::eval`], the reference).
 //!
 //! Depth refinement: shift t along the ray of the weighted centroid by the median of (sensor − rendered) depth over
 //! the most confident pixels.
@@ -53,7 +55,7 @@ fn bilinear(res: usize, u: f64, v: f64, f: impl Fn(usize) -> f64) -> (f64, f64, 
 }
 
 /// SO(3) left Jacobian J_l(ω) = I + (1 − cos θ)/θ² [ω]× + (θ − sin θ)/θ³ [ω]×².
-fn left_jacobian(w: &Vector3<f64>) -> Matrix3<f64> {
+pub(crate) fn left_jacobian(w: &Vector3<f64>) -> Matrix3<f64> {
     let th = w.norm();
     let k = skew(w);
     if th < 1e-8 {
@@ -130,95 +132,292 @@ pub struct BfgsReport {
     pub converged: bool,
 }
 
-/// Minimises `f` from `x0` with BFGS (inverse-Hessian update, Armijo backtracking; scipy's defaults gtol 1e-5,
-/// 200·n iterations). `scale` maps optimiser units to θ (θ = scale ⊙ x) to balance rad and mm.
-pub fn bfgs(
-    f: impl Fn(&SVector<f64, 6>) -> (f64, SVector<f64, 6>),
-    x0: SVector<f64, 6>,
-    scale: SVector<f64, 6>,
-    gtol: f64,
-    max_iter: usize,
-) -> (SVector<f64, 6>, BfgsReport) {
-    let eval = |x: &SVector<f64, 6>| {
-        let (v, g) = f(&x.component_mul(&scale));
-        (v, g.component_mul(&scale))
-    };
-    let mut x = x0.component_div(&scale);
-    let (mut fx, mut g) = eval(&x);
-    let f_start = fx;
-    let mut h = SMatrix::<f64, 6, 6>::identity();
-    let (mut it, mut evals, mut converged) = (0, 1, false);
-    while it < max_iter {
-        if g.amax() < gtol {
-            converged = true;
-            break;
-        }
-        let mut p = -(h * g);
-        if p.dot(&g) >= 0.0 {
-            h = SMatrix::identity();
-            p = -g;
-        }
-        let (mut step, slope) = (1.0, p.dot(&g));
-        let mut accepted = None;
-        for _ in 0..40 {
-            let xn = x + p * step;
-            let (fnew, gnew) = eval(&xn);
-            evals += 1;
-            if fnew.is_finite() && fnew <= fx + 1e-4 * step * slope {
-                accepted = Some((xn, fnew, gnew));
-                break;
-            }
-            step *= 0.5;
-        }
-        let Some((xn, fnew, gnew)) = accepted else { break };
-        // Relative decrease below 1e-10: the piecewise-bilinear objective has stalled (scipy's gtol is rarely met
-        // on it; SurfEmb's runs end on maxiter or a failed line search).
-        let stalled = fx - fnew <= 1e-10 * fx.abs().max(1.0);
-        let s = xn - x;
-        let y = gnew - g;
-        let sy = s.dot(&y);
-        if sy > 1e-12 {
-            let rho = 1.0 / sy;
-            let i = SMatrix::<f64, 6, 6>::identity();
-            h = (i - s * y.transpose() * rho) * h * (i - y * s.transpose() * rho) + s * s.transpose() * rho;
-        }
-        x = xn;
-        fx = fnew;
-        g = gnew;
-        it += 1;
-        if stalled {
-            converged = true;
-            break;
-        }
-    }
-    (x.component_mul(&scale), BfgsReport { iterations: it, evaluations: evals, f_start, f_end: fx, converged })
+/// BFGS settings (scipy's defaults: gtol 1e-5 on ‖∇‖∞, 200·n iterations).
+#[derive(Clone, Copy, Debug)]
+pub struct BfgsSettings {
+    /// Converged when ‖∇‖∞ (optimiser units) falls below this.
+    pub gtol: f64,
+    /// Iteration cap.
+    pub max_iter: usize,
+    /// Stalled (and converged) when an accepted step lowers f by at most `ftol_rel`·max(|f|, 1): 1e-10 for the
+    /// f64 objective, 1e-6 for the GPU's f32 one, whose values are only that precise.
+    pub ftol_rel: f64,
 }
 
-/// Refines `pose` by minimising [`Objective`]. Errors when the surface is empty.
+impl Default for BfgsSettings {
+    fn default() -> Self {
+        BfgsSettings { gtol: 1e-5, max_iter: 200, ftol_rel: 1e-10 }
+    }
+}
+
+enum Phase {
+    /// Needs f(x0).
+    Start,
+    /// Armijo backtracking along `p`: trying x + step·p (try `tries` of 40).
+    Search {
+        p: SVector<f64, 6>,
+        step: f64,
+        slope: f64,
+        tries: usize,
+    },
+    Done,
+}
+
+/// One BFGS minimisation as a state machine that asks for one evaluation at a time ([`BfgsState::request`]) and
+/// takes its result ([`BfgsState::feed`]), so many independent minimisations can share one batched GPU evaluation
+/// per step. Inverse-Hessian update, Armijo backtracking; `scale` maps optimiser units to θ (θ = scale ⊙ x) to
+/// balance rad and mm.
+pub struct BfgsState {
+    x: SVector<f64, 6>,
+    fx: f64,
+    g: SVector<f64, 6>,
+    h: SMatrix<f64, 6, 6>,
+    scale: SVector<f64, 6>,
+    settings: BfgsSettings,
+    phase: Phase,
+    report: BfgsReport,
+}
+
+impl BfgsState {
+    /// Starts at θ0 = `theta0`.
+    pub fn new(theta0: SVector<f64, 6>, scale: SVector<f64, 6>, settings: BfgsSettings) -> Self {
+        BfgsState {
+            x: theta0.component_div(&scale),
+            fx: f64::NAN,
+            g: SVector::zeros(),
+            h: SMatrix::identity(),
+            scale,
+            settings,
+            phase: Phase::Start,
+            report: BfgsReport { iterations: 0, evaluations: 0, f_start: f64::NAN, f_end: f64::NAN, converged: false },
+        }
+    }
+
+    /// The θ to evaluate next, or None when finished.
+    pub fn request(&self) -> Option<SVector<f64, 6>> {
+        match &self.phase {
+            Phase::Start => Some(self.x.component_mul(&self.scale)),
+            Phase::Search { p, step, .. } => Some((self.x + p * *step).component_mul(&self.scale)),
+            Phase::Done => None,
+        }
+    }
+
+    /// Takes f and ∂f/∂θ at the requested θ.
+    pub fn feed(&mut self, f: f64, grad_theta: SVector<f64, 6>) {
+        let g_new = grad_theta.component_mul(&self.scale);
+        self.report.evaluations += 1;
+        match std::mem::replace(&mut self.phase, Phase::Done) {
+            Phase::Done => {}
+            Phase::Start => {
+                (self.fx, self.g) = (f, g_new);
+                self.report.f_start = f;
+                self.report.f_end = f;
+                if !f.is_finite() {
+                    return;
+                }
+                self.start_iteration();
+            }
+            Phase::Search { p, step, slope, tries } => {
+                if !(f.is_finite() && f <= self.fx + 1e-4 * step * slope) {
+                    if tries + 1 < 40 {
+                        self.phase = Phase::Search { p, step: step * 0.5, slope, tries: tries + 1 };
+                    }
+                    return;
+                }
+                let xn = self.x + p * step;
+                // Relative decrease below ftol_rel: the piecewise-bilinear objective has stalled (scipy's gtol is
+                // rarely met on it; SurfEmb's runs end on maxiter or a failed line search).
+                let stalled = self.fx - f <= self.settings.ftol_rel * self.fx.abs().max(1.0);
+                let s = xn - self.x;
+                let y = g_new - self.g;
+                let sy = s.dot(&y);
+                if sy > 1e-12 {
+                    let rho = 1.0 / sy;
+                    let i = SMatrix::<f64, 6, 6>::identity();
+                    self.h = (i - s * y.transpose() * rho) * self.h * (i - y * s.transpose() * rho)
+                        + s * s.transpose() * rho;
+                }
+                (self.x, self.fx, self.g) = (xn, f, g_new);
+                self.report.f_end = f;
+                self.report.iterations += 1;
+                if stalled {
+                    self.report.converged = true;
+                    return;
+                }
+                self.start_iteration();
+            }
+        }
+    }
+
+    fn start_iteration(&mut self) {
+        if self.report.iterations >= self.settings.max_iter {
+            return;
+        }
+        if self.g.amax() < self.settings.gtol {
+            self.report.converged = true;
+            return;
+        }
+        let mut p = -(self.h * self.g);
+        if p.dot(&self.g) >= 0.0 {
+            self.h = SMatrix::identity();
+            p = -self.g;
+        }
+        self.phase = Phase::Search { slope: p.dot(&self.g), p, step: 1.0, tries: 0 };
+    }
+
+    /// True when finished.
+    pub fn done(&self) -> bool {
+        matches!(self.phase, Phase::Done)
+    }
+
+    /// The best θ so far and the report.
+    pub fn result(&self) -> (SVector<f64, 6>, BfgsReport) {
+        (self.x.component_mul(&self.scale), self.report)
+    }
+}
+
+/// Minimises `f` from θ0 with BFGS (see [`BfgsState`]).
+pub fn bfgs(
+    f: impl Fn(&SVector<f64, 6>) -> (f64, SVector<f64, 6>),
+    theta0: SVector<f64, 6>,
+    scale: SVector<f64, 6>,
+    settings: BfgsSettings,
+) -> (SVector<f64, 6>, BfgsReport) {
+    let mut st = BfgsState::new(theta0, scale, settings);
+    while let Some(theta) = st.request() {
+        let (v, g) = f(&theta);
+        st.feed(v, g);
+    }
+    st.result()
+}
+
+/// Where the refinement objective and gradient are evaluated.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub enum RefineBackend {
+    /// The WGSL kernel (f32), every item of a call evaluated in one dispatch per BFGS step.
+    #[default]
+    Gpu,
+    /// [`Objective::eval`] in f64 on the host, item by item.
+    Cpu,
+}
+
+/// One item to refine: the images, the fixed visible surface, crop intrinsics and the initial pose.
+pub struct RefineProblem<'a> {
+    /// Images sampled.
+    pub images: RefineImages<'a>,
+    /// The visible surface at `pose`.
+    pub surface: &'a RefineSurface,
+    /// Crop intrinsics.
+    pub k: Intrinsics,
+    /// Initial pose.
+    pub pose: Pose,
+}
+
+/// Checks one problem and gives its objective, optimiser scale and θ0.
+fn setup<'a>(p: &'a RefineProblem<'a>) -> Result<(Objective<'a>, SVector<f64, 6>, SVector<f64, 6>)> {
+    let surface = p.surface;
+    if surface.points_mm.is_empty() {
+        return Err(Error::invalid("refinement surface", "no visible surface points at the initial pose"));
+    }
+    if surface.keys.len() != surface.points_mm.len() * EMB_DIM {
+        return Err(Error::shape("refinement keys", &[surface.points_mm.len(), EMB_DIM], &[surface.keys.len()]));
+    }
+    let images = &p.images;
+    let n = images.res_px * images.res_px;
+    if images.res_px < 2 || images.queries.len() != n * EMB_DIM || images.logz.len() != n {
+        return Err(Error::shape("refinement images", &[images.res_px, images.res_px], &[images.logz.len()]));
+    }
+    let finite = |v: &[f32]| v.iter().all(|x| x.is_finite());
+    if !(finite(images.queries) && finite(images.logz) && finite(&surface.keys)) {
+        return Err(Error::invalid("refinement inputs", "non-finite query, log Z or key value"));
+    }
+    let obj = Objective {
+        images: RefineImages { res_px: images.res_px, queries: images.queries, logz: images.logz },
+        surface,
+        k: p.k,
+        r0: p.pose.r,
+    };
+    // Units of ~1 px of image motion: t in z/fx mm, ω in 1/(object radius in px) rad.
+    let z = p.pose.t_mm.z.max(1.0);
+    let radius = surface.points_mm.iter().map(|x| x.norm()).fold(0.0, f64::max).max(1.0);
+    let (st, sr) = (z / p.k.fx, z / (p.k.fx * radius));
+    let scale = SVector::<f64, 6>::new(sr, sr, sr, st, st, st);
+    let mut theta0 = SVector::<f64, 6>::zeros();
+    theta0.fixed_rows_mut::<3>(3).copy_from(&p.pose.t_mm);
+    Ok((obj, scale, theta0))
+}
+
+fn pose_of(theta: &SVector<f64, 6>, r0: &Matrix3<f64>) -> Pose {
+    let r = matrix_from_rotvec(&Vector3::new(theta[0], theta[1], theta[2])) * r0;
+    Pose::new(r, Vector3::new(theta[3], theta[4], theta[5]))
+}
+
+/// Refines `pose` by minimising [`Objective`] in f64 on the host. Errors when the surface is empty.
 pub fn refine_pose(
     images: RefineImages,
     surface: &RefineSurface,
     k: &Intrinsics,
     pose: &Pose,
 ) -> Result<(Pose, BfgsReport)> {
-    if surface.points_mm.is_empty() {
-        return Err(Error::invalid("refinement surface", "no visible surface points at the initial pose"));
+    let problem = RefineProblem { images, surface, k: *k, pose: *pose };
+    let (obj, scale, theta0) = setup(&problem)?;
+    let (x, rep) = bfgs(|th| obj.eval(th), theta0, scale, BfgsSettings::default());
+    Ok((pose_of(&x, &pose.r), rep))
+}
+
+/// Refines every problem; per-problem input errors come back in their slot. `Cpu`: one f64 BFGS after another.
+/// `Gpu`: all problems' BFGS runs step in lockstep, each step one dispatch that evaluates every unfinished
+/// problem's requested θ (problems are split into groups whose images fit one storage binding).
+pub fn refine_poses(
+    ctx: &crate::gpu::GpuContext,
+    problems: &[RefineProblem],
+    backend: RefineBackend,
+) -> Result<Vec<Result<(Pose, BfgsReport)>>> {
+    let mut out: Vec<Result<(Pose, BfgsReport)>> = Vec::with_capacity(problems.len());
+    let mut ready = Vec::new();
+    for (i, p) in problems.iter().enumerate() {
+        match setup(p) {
+            Ok(s) => {
+                ready.push((i, s));
+                out.push(Err(Error::invalid("refinement", "not run")));
+            }
+            Err(e) => out.push(Err(e)),
+        }
     }
-    let n = images.res_px * images.res_px;
-    if images.queries.len() != n * EMB_DIM || images.logz.len() != n {
-        return Err(Error::shape("refinement images", &[images.res_px, images.res_px], &[images.logz.len()]));
+    match backend {
+        RefineBackend::Cpu => {
+            for (i, (obj, scale, theta0)) in &ready {
+                let (x, rep) = bfgs(|th| obj.eval(th), *theta0, *scale, BfgsSettings::default());
+                out[*i] = Ok((pose_of(&x, &obj.r0), rep));
+            }
+        }
+        RefineBackend::Gpu => {
+            let settings = BfgsSettings { ftol_rel: 1e-6, ..Default::default() };
+            for group in super::refine_gpu::binding_groups(ctx, ready.iter().map(|(_, (o, _, _))| o))? {
+                let objs: Vec<&Objective> = group.iter().map(|&g| &ready[g].1 .0).collect();
+                let gpu = super::refine_gpu::GpuObjectives::new(ctx, &objs)?;
+                let mut states: Vec<BfgsState> =
+                    group.iter().map(|&g| BfgsState::new(ready[g].1 .2, ready[g].1 .1, settings)).collect();
+                loop {
+                    let reqs: Vec<(usize, SVector<f64, 6>)> =
+                        states.iter().enumerate().filter_map(|(j, s)| s.request().map(|th| (j, th))).collect();
+                    if reqs.is_empty() {
+                        break;
+                    }
+                    let vals = gpu.eval(ctx, &reqs)?;
+                    for ((j, _), (v, g)) in reqs.iter().zip(vals) {
+                        states[*j].feed(v, g);
+                    }
+                }
+                for (&g, st) in group.iter().zip(&states) {
+                    let (x, rep) = st.result();
+                    let (i, (obj, _, _)) = &ready[g];
+                    out[*i] = Ok((pose_of(&x, &obj.r0), rep));
+                }
+            }
+        }
     }
-    let obj = Objective { images, surface, k: *k, r0: pose.r };
-    // Units of ~1 px of image motion: t in z/fx mm, ω in 1/(object radius in px) rad.
-    let z = pose.t_mm.z.max(1.0);
-    let radius = surface.points_mm.iter().map(|x| x.norm()).fold(0.0, f64::max).max(1.0);
-    let (st, sr) = (z / k.fx, z / (k.fx * radius));
-    let scale = SVector::<f64, 6>::new(sr, sr, sr, st, st, st);
-    let mut x0 = SVector::<f64, 6>::zeros();
-    x0.fixed_rows_mut::<3>(3).copy_from(&pose.t_mm);
-    let (x, rep) = bfgs(|th| obj.eval(th), x0, scale, 1e-5, 200);
-    let r = matrix_from_rotvec(&Vector3::new(x[0], x[1], x[2])) * pose.r;
-    Ok((Pose::new(r, Vector3::new(x[3], x[4], x[5])), rep))
+    Ok(out)
 }
 
 /// Depth refinement of §4.11. `sensor_mm` and `valid` are the sensor depth and its validity warped into the crop

@@ -14,7 +14,10 @@ use posemble::correspondence::{downsample, BatchItem, CellTerms, GpuBatch, Grid,
 use posemble::geometry::rotation::geodesic_angle_rad;
 use posemble::hypotheses::cpu::{generate_cpu, score_cpu};
 use posemble::hypotheses::generate::{generate_gpu, status};
-use posemble::hypotheses::refine::{refine_depth, Objective, RefineImages, RefineSurface};
+use posemble::hypotheses::refine::{
+    refine_depth, refine_poses, Objective, RefineBackend, RefineImages, RefineProblem, RefineSurface,
+};
+use posemble::hypotheses::refine_gpu::GpuObjectives;
 use posemble::hypotheses::score::score_gpu;
 use posemble::hypotheses::{estimate, DetectionInput, EstimatorConfig, MemberModel, ObjectModel};
 use posemble::render::{GpuMesh, RenderItem, RenderOptions};
@@ -412,4 +415,140 @@ fn depth_refinement_shifts_along_the_centroid_ray() {
     // No weight anywhere → kept, reported as None.
     assert!(refine_depth(&pose, &k, res, &sensor, &valid, &rendered, &vec![0.0; 100]).expect("ok").is_none());
     assert!(refine_depth(&pose, &k, res, &sensor[..5], &valid, &rendered, &w).is_err());
+}
+
+/// Random images (values, not smooth), points and θ for one refinement item; `near` puts the object so close that
+/// part of it is behind the camera.
+struct RandomRefineItem {
+    res: usize,
+    queries: Vec<f32>,
+    logz: Vec<f32>,
+    surface: RefineSurface,
+    k: Intrinsics,
+    r0: nalgebra::Matrix3<f64>,
+}
+
+fn random_refine_item(rng: &mut CounterRng, res: usize, n_pts: usize) -> RandomRefineItem {
+    let queries: Vec<f32> = (0..res * res * 12).map(|_| (rng.next_normal() * 2.0) as f32).collect();
+    let logz: Vec<f32> = (0..res * res).map(|_| (10.0 + rng.next_normal() * 3.0) as f32).collect();
+    let pts = (0..n_pts)
+        .map(|_| Vector3::new(rng.next_f64() - 0.5, rng.next_f64() - 0.5, rng.next_f64() - 0.5) * 160.0)
+        .collect();
+    let keys = (0..n_pts * 12).map(|_| (rng.next_normal() * 2.5) as f32).collect();
+    let f = res as f64 * 1.7;
+    let k = Intrinsics::new(f, f * 1.02, (res as f64 - 1.0) / 2.0 + 0.7, (res as f64 - 1.0) / 2.0 - 0.4).expect("K");
+    let e = [rng.next_f64() * 6.0, rng.next_f64() * 3.0, rng.next_f64() * 6.0];
+    let r0 = posemble::geometry::rotation::matrix_from_euler_xyz(e);
+    RandomRefineItem { res, queries, logz, surface: RefineSurface { points_mm: pts, keys }, k, r0 }
+}
+
+#[test]
+fn refinement_objective_on_the_gpu_matches_the_f64_reference() {
+    let mut rng = CounterRng::new(common::seed("refine_gpu_objective"), [0; 3]);
+    // Three items: two chunks of 2 048 points, one partial chunk, five chunks with a small image.
+    let items: Vec<RandomRefineItem> =
+        [(40, 3000), (24, 700), (17, 9000)].iter().map(|&(r, n)| random_refine_item(&mut rng, r, n)).collect();
+    let objs: Vec<Objective> = items
+        .iter()
+        .map(|it| Objective {
+            images: RefineImages { res_px: it.res, queries: &it.queries, logz: &it.logz },
+            surface: &it.surface,
+            k: it.k,
+            r0: it.r0,
+        })
+        .collect();
+    let gpu = GpuObjectives::new(ctx(), &objs.iter().collect::<Vec<_>>()).expect("upload");
+    // 15 evaluations, items interleaved; the last item's θ with t_z = 60 mm puts part of it behind the camera, and
+    // some θ project most points outside the image (border clamping).
+    let reqs: Vec<(usize, SVector<f64, 6>)> = (0..15)
+        .map(|e| {
+            let item = e % 3;
+            let w = Vector3::new(rng.next_normal(), rng.next_normal(), rng.next_normal()) * 0.3;
+            let tz = if item == 2 && e > 10 { 60.0 } else { 300.0 + rng.next_f64() * 400.0 };
+            let txy = rng.next_normal() * if e % 5 == 4 { 300.0 } else { 20.0 };
+            (item, SVector::<f64, 6>::new(w.x, w.y, w.z, txy, -txy * 0.5, tz))
+        })
+        .collect();
+    // The kernel's outputs are made NaN before each dispatch; eval errors on any unwritten value.
+    let got = gpu.eval(ctx(), &reqs).expect("gpu eval");
+    let (mut worst_e, mut worst_g) = (0.0f64, 0.0f64);
+    for (e, ((item, th), (ge, gg))) in reqs.iter().zip(&got).enumerate() {
+        let (ce, cg) = objs[*item].eval(th);
+        let de = (ge - ce).abs() / ce.abs().max(1.0);
+        let dg = (gg - cg).amax() / cg.amax().max(1e-6);
+        worst_e = worst_e.max(de);
+        worst_g = worst_g.max(dg);
+        // f32 per-pixel dot products (|q·k − log Z| ~ 30) and sums of ≤ 9 000 terms: 1e-5 relative on E; the
+        // gradient also picks up the rare point that f32 projection moves across a pixel edge (a jump of the
+        // bilinear slope divided by N): 2e-3 of ‖∇E‖∞.
+        assert!(de < 1e-5, "evaluation {e} (item {item}): E gpu {ge} vs cpu {ce}");
+        assert!(dg < 2e-3, "evaluation {e} (item {item}): ∇E gpu {gg:?} vs cpu {cg:?}");
+    }
+    eprintln!("refine objective gpu vs f64: max rel. |ΔE| {worst_e:.2e}, max |Δ∇E|∞/‖∇E‖∞ {worst_g:.2e}");
+    // Bad requests are errors, not panics.
+    assert!(gpu.eval(ctx(), &[(3, SVector::zeros())]).is_err());
+    assert!(gpu.eval(ctx(), &[(0, SVector::repeat(f64::NAN))]).is_err());
+}
+
+#[test]
+fn refinement_backends_gpu_and_cpu_reach_the_same_pose() {
+    let s = scene();
+    let (q, l) = sim(&SimulatedConfig { sigma: 0.1, seed: common::seed("refine_backends"), ..Default::default() }, 0);
+    let net = NetOutput { res_px: 224, queries: &q, mask_logits: &l };
+    let object =
+        ObjectModel { points_mm: &s.points, normals: &s.normals, diameter_mm: s.diameter_mm, mesh: &s.gpu_mesh };
+    let cfg = EstimatorConfig { refine_logz_samples: 1024, ..Default::default() };
+    let logz = posemble::hypotheses::estimator::logz_image(ctx(), &net, &s.keys, &object, &cfg, 0, 0).expect("logZ");
+    // Two starts off the truth: 3° and (6, −4, 15) mm; 2° and (−5, 3, −20) mm.
+    let starts =
+        [([0.03, -0.02, 0.04], Vector3::new(6.0, -4.0, 15.0)), ([-0.02, 0.03, 0.01], Vector3::new(-5.0, 3.0, -20.0))];
+    let surfaces: Vec<(Pose, RefineSurface)> = starts
+        .iter()
+        .map(|(w, dt)| {
+            let r = posemble::geometry::rotation::matrix_from_rotvec(&Vector3::new(w[0], w[1], w[2])) * s.truth.r;
+            let pose = Pose::new(r, s.truth.t_mm + dt);
+            let item = RenderItem { mesh: &s.gpu_mesh, pose, instance_id: 1, albedo: [0.5; 3] };
+            let out =
+                renderer().render(ctx(), &[item], &s.k_crop, 224, 224, &RenderOptions::default()).expect("render");
+            let vis: Vec<[f32; 3]> =
+                out.xyz_mm.iter().zip(&out.instance).filter(|(_, &i)| i == 1).map(|(x, _)| *x).collect();
+            let keys = s.fk.keys(&vis);
+            let pts = vis.iter().map(|p| Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64)).collect();
+            (pose, RefineSurface { points_mm: pts, keys })
+        })
+        .collect();
+    let problems: Vec<RefineProblem> = surfaces
+        .iter()
+        .map(|(pose, surface)| RefineProblem {
+            images: RefineImages { res_px: 224, queries: &q, logz: &logz },
+            surface,
+            k: s.k_crop,
+            pose: *pose,
+        })
+        .collect();
+    let mut res = Vec::new();
+    for backend in [RefineBackend::Cpu, RefineBackend::Gpu] {
+        let t = std::time::Instant::now();
+        let r = refine_poses(ctx(), &problems, backend).expect("refine");
+        let dt = t.elapsed().as_secs_f64();
+        let poses: Vec<(Pose, _)> = r.into_iter().map(|x| x.expect("refined")).collect();
+        for (i, (p, rep)) in poses.iter().enumerate() {
+            let (rr, rt) = errors(p);
+            eprintln!(
+                "{backend:?} item {i} ({} points): {rr:.3}° {rt:.2} mm; {rep:?}",
+                problems[i].surface.points_mm.len()
+            );
+            // σ = 0.1 queries: within 1° and 5 mm of the truth from 2–3° and 15–20 mm.
+            assert!(rr < 1.0 && rt < 5.0, "{backend:?} item {i}: {rr}° {rt} mm");
+        }
+        eprintln!("{backend:?}: {:.3} s for {} items ({:.3} s per item)", dt, poses.len(), dt / poses.len() as f64);
+        res.push(poses);
+    }
+    for (i, ((c, _), (g, _))) in res[0].iter().zip(&res[1]).enumerate() {
+        // Same minimiser, f32 vs f64 objective: the optima agree to a fraction of a degree and a millimetre.
+        let dr = geodesic_angle_rad(&c.r, &g.r).to_degrees();
+        let dt = (c.t_mm - g.t_mm).norm();
+        eprintln!("item {i}: cpu vs gpu refined poses differ by {dr:.4}° {dt:.3} mm");
+        assert!(dr < 0.3 && dt < 2.0, "item {i}: {dr}° {dt} mm");
+    }
 }

@@ -1,0 +1,216 @@
+//! The refinement objective and gradient on the GPU (shaders/hypotheses/refine.wgsl): items' images (queries and
+//! log Z per pixel) and visible surfaces (points, keys) uploaded once, then any number of evaluations per dispatch,
+//! each (item, θ). The host computes R = exp(\[ω\]×)·R0 and J_l(ω) in f64 and passes them in f32; per-point terms
+//! are summed in workgroup memory (`partial`), then across workgroups (`finish`). The f64 reference is
+//! [`Objective::eval`].
+
+use super::refine::{left_jacobian, Objective};
+use crate::correspondence::EMB_DIM;
+use crate::geometry::rotation::matrix_from_rotvec;
+use crate::gpu::launch::dispatch;
+use crate::gpu::pipeline::Binding;
+use crate::gpu::{GpuBuffer, GpuContext};
+use crate::{Error, Result};
+use nalgebra::{SVector, Vector3};
+
+/// Surface points one `partial` workgroup sums (PTS_PER_GROUP in the kernel).
+pub const PTS_PER_GROUP: usize = 2048;
+
+/// An item record (`struct Problem` in the kernel).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
+struct GpuProblem {
+    /// img_off (pixels), res, pt_off, n_pts.
+    u: [u32; 4],
+    /// fx, fy, cx, cy.
+    k: [f32; 4],
+}
+
+/// One evaluation (`struct Eval`).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
+struct GpuEval {
+    /// Rows of [R | t].
+    rt: [[f32; 4]; 3],
+    /// Rows of J_l(ω).
+    jl: [[f32; 4]; 3],
+    /// problem, pad.
+    u: [u32; 4],
+}
+
+/// Bytes of the three item-sized uploads of one objective: image (64 B per pixel), points (16 B), keys (48 B).
+fn upload_bytes(o: &Objective) -> [u64; 3] {
+    let px = (o.images.res_px * o.images.res_px) as u64;
+    let n = o.surface.points_mm.len() as u64;
+    [px * 64, n * 16, n * 48]
+}
+
+/// Splits objectives (by position) into consecutive groups whose uploads each fit one storage binding.
+pub fn binding_groups<'a>(ctx: &GpuContext, objs: impl Iterator<Item = &'a Objective<'a>>) -> Result<Vec<Vec<usize>>> {
+    let max = ctx.work_limits.max_binding_bytes;
+    let (mut groups, mut cur, mut sum) = (Vec::new(), Vec::new(), [0u64; 3]);
+    for (i, o) in objs.enumerate() {
+        let b = upload_bytes(o);
+        if b.iter().any(|&x| x > max) {
+            return Err(Error::gpu("refine objective", format!("one item needs {b:?} B, binding limit {max} B")));
+        }
+        if !cur.is_empty() && (0..3).any(|j| sum[j] + b[j] > max) {
+            groups.push(std::mem::take(&mut cur));
+            sum = [0; 3];
+        }
+        cur.push(i);
+        (0..3).for_each(|j| sum[j] += b[j]);
+    }
+    if !cur.is_empty() {
+        groups.push(cur);
+    }
+    Ok(groups)
+}
+
+/// Uploaded objectives, ready for batched evaluation.
+pub struct GpuObjectives {
+    problems: GpuBuffer<GpuProblem>,
+    image: GpuBuffer<[f32; 4]>,
+    points: GpuBuffer<[f32; 4]>,
+    keys: GpuBuffer<[f32; 4]>,
+    r0: Vec<nalgebra::Matrix3<f64>>,
+    n_chunks: usize,
+}
+
+impl GpuObjectives {
+    /// Uploads `objs` (errors on empty surfaces, images under 2×2 or wrong shapes).
+    pub fn new(ctx: &GpuContext, objs: &[&Objective]) -> Result<Self> {
+        if objs.is_empty() {
+            return Err(Error::invalid("refine objective", "no items"));
+        }
+        let (mut recs, mut image, mut points, mut keys) = (vec![], vec![], vec![], vec![]);
+        let mut max_pts = 0;
+        for (i, o) in objs.iter().enumerate() {
+            let res = o.images.res_px;
+            let n = o.surface.points_mm.len();
+            if n == 0 || res < 2 {
+                return Err(Error::invalid(format!("refine objective item {i}"), "empty surface or image under 2×2"));
+            }
+            if o.images.queries.len() != res * res * EMB_DIM
+                || o.images.logz.len() != res * res
+                || o.surface.keys.len() != n * EMB_DIM
+            {
+                return Err(Error::shape(format!("refine objective item {i}"), &[res, res], &[o.images.logz.len()]));
+            }
+            recs.push(GpuProblem {
+                u: [(image.len() / 4) as u32, res as u32, points.len() as u32, n as u32],
+                k: [o.k.fx as f32, o.k.fy as f32, o.k.cx as f32, o.k.cy as f32],
+            });
+            for p in 0..res * res {
+                let q = &o.images.queries[p * EMB_DIM..(p + 1) * EMB_DIM];
+                image.extend([[q[0], q[1], q[2], q[3]], [q[4], q[5], q[6], q[7]], [q[8], q[9], q[10], q[11]]]);
+                image.push([o.images.logz[p], 0.0, 0.0, 0.0]);
+            }
+            points.extend(o.surface.points_mm.iter().map(|x| [x.x as f32, x.y as f32, x.z as f32, 0.0]));
+            keys.extend(o.surface.keys.chunks_exact(4).map(|c| [c[0], c[1], c[2], c[3]]));
+            max_pts = max_pts.max(n);
+        }
+        Ok(GpuObjectives {
+            problems: GpuBuffer::from_slice(ctx, "refine problems", &recs)?,
+            image: GpuBuffer::from_slice(ctx, "refine image", &image)?,
+            points: GpuBuffer::from_slice(ctx, "refine points", &points)?,
+            keys: GpuBuffer::from_slice(ctx, "refine keys", &keys)?,
+            r0: objs.iter().map(|o| o.r0).collect(),
+            n_chunks: max_pts.div_ceil(PTS_PER_GROUP),
+        })
+    }
+
+    /// Number of items.
+    pub fn len(&self) -> usize {
+        self.r0.len()
+    }
+
+    /// True without items (never, after `new`).
+    pub fn is_empty(&self) -> bool {
+        self.r0.is_empty()
+    }
+
+    /// E(θ) and ∂E/∂θ for each (item, θ), as [`Objective::eval`] gives them. The output buffers are made poisoned
+    /// (NaN) each call; a non-finite result is an error naming the evaluation.
+    pub fn eval(&self, ctx: &GpuContext, requests: &[(usize, SVector<f64, 6>)]) -> Result<Vec<(f64, SVector<f64, 6>)>> {
+        if requests.is_empty() {
+            return Ok(Vec::new());
+        }
+        let lim = ctx.work_limits.max_workgroups_per_dim as usize;
+        if requests.len() > lim || self.n_chunks > lim {
+            return Err(Error::invalid("refine objective", format!("{} evaluations > {lim}", requests.len())));
+        }
+        let mut evs = Vec::with_capacity(requests.len());
+        for (e, (item, th)) in requests.iter().enumerate() {
+            let r0 = self.r0.get(*item).ok_or_else(|| {
+                Error::invalid(format!("refine evaluation {e}"), format!("item {item} ≥ {}", self.len()))
+            })?;
+            if !th.iter().all(|v| v.is_finite()) {
+                return Err(Error::invalid(format!("refine evaluation {e}"), "non-finite θ"));
+            }
+            let w = Vector3::new(th[0], th[1], th[2]);
+            let r = matrix_from_rotvec(&w) * r0;
+            let jl = left_jacobian(&w);
+            let row = |m: &nalgebra::Matrix3<f64>, i: usize, w: f64| {
+                [m[(i, 0)] as f32, m[(i, 1)] as f32, m[(i, 2)] as f32, w as f32]
+            };
+            evs.push(GpuEval {
+                rt: [row(&r, 0, th[3]), row(&r, 1, th[4]), row(&r, 2, th[5])],
+                jl: [row(&jl, 0, 0.0), row(&jl, 1, 0.0), row(&jl, 2, 0.0)],
+                u: [*item as u32, 0, 0, 0],
+            });
+        }
+        let n = requests.len();
+        let evals = GpuBuffer::from_slice(ctx, "refine evals", &evs)?;
+        let partials = GpuBuffer::filled(ctx, "refine partials", n * self.n_chunks * 2, [f32::NAN; 4])?;
+        let result = GpuBuffer::filled(ctx, "refine result", n * 2, [f32::NAN; 4])?;
+        let src = crate::gpu::shaders::resolve(crate::gpu::shaders::HYPOTHESES_REFINE);
+        use Binding::*;
+        let layout = [
+            StorageRead,
+            StorageRead,
+            StorageRead,
+            StorageRead,
+            StorageRead,
+            StorageReadWrite,
+            StorageReadWrite,
+            Uniform,
+        ];
+        let bufs = [
+            &self.problems.buffer,
+            &self.image.buffer,
+            &self.points.buffer,
+            &self.keys.buffer,
+            &evals.buffer,
+            &partials.buffer,
+            &result.buffer,
+        ];
+        let params = [n as u32, self.n_chunks as u32, 0, 0];
+        let k = ctx.pipelines.kernel(&ctx.device, "hypotheses/refine partial", &src, "partial", &layout);
+        dispatch(
+            ctx,
+            &k,
+            "refine objective partial",
+            &bufs,
+            bytemuck::cast_slice(&params),
+            (self.n_chunks as u32, n as u32),
+        )?;
+        let k = ctx.pipelines.kernel(&ctx.device, "hypotheses/refine finish", &src, "finish", &layout);
+        dispatch(ctx, &k, "refine objective finish", &bufs, bytemuck::cast_slice(&params), (n as u32, 1))?;
+        let out = result.read(ctx)?;
+        (0..n)
+            .map(|e| {
+                let (a, b) = (out[2 * e], out[2 * e + 1]);
+                let v = [a[0], a[1], a[2], a[3], b[0], b[1], b[2]];
+                if !v.iter().all(|x| x.is_finite()) {
+                    return Err(Error::gpu(
+                        "refine objective",
+                        format!("evaluation {e} unwritten or non-finite: {v:?}"),
+                    ));
+                }
+                let g = SVector::<f64, 6>::from_iterator(v[1..].iter().map(|&x| x as f64));
+                Ok((v[0] as f64, g))
+            })
+            .collect()
+    }
+}
