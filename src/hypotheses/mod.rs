@@ -3,6 +3,7 @@
 //! (per-cell z-buffer of projected surface samples) → the best pose per member, then local refinement and an
 //! optional depth refinement. GPU kernels in shaders/hypotheses/, f64 CPU references in [`cpu`].
 
+pub mod accuracy;
 pub mod cpu;
 pub mod estimator;
 pub mod generate;

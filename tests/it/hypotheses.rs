@@ -13,13 +13,16 @@ use posemble::correspondence::simulated::{simulate_net_output, FourierKeys, Simu
 use posemble::correspondence::{downsample, BatchItem, CellTerms, GpuBatch, Grid, NetOutput, SelectMode, EMB_DIM};
 use posemble::geometry::rotation::geodesic_angle_rad;
 use posemble::hypotheses::cpu::{generate_cpu, score_cpu};
+use posemble::hypotheses::estimator::refine_depth_rendered;
 use posemble::hypotheses::generate::{generate_gpu, status};
 use posemble::hypotheses::refine::{
     refine_depth, refine_poses, Objective, RefineBackend, RefineImages, RefineProblem, RefineSurface,
 };
 use posemble::hypotheses::refine_gpu::GpuObjectives;
 use posemble::hypotheses::score::score_gpu;
-use posemble::hypotheses::{estimate, DetectionInput, EstimatorConfig, MemberModel, ObjectModel};
+use posemble::hypotheses::{
+    estimate, estimate_with_depth, DepthCrop, DetectionInput, EstimatorConfig, MemberModel, ObjectModel,
+};
 use posemble::render::{GpuMesh, RenderItem, RenderOptions};
 use posemble::rng::CounterRng;
 use posemble::{Intrinsics, Pose};
@@ -551,4 +554,80 @@ fn refinement_backends_gpu_and_cpu_reach_the_same_pose() {
         eprintln!("item {i}: cpu vs gpu refined poses differ by {dr:.4}° {dt:.3} mm");
         assert!(dr < 0.3 && dt < 2.0, "item {i}: {dr}° {dt} mm");
     }
+}
+
+/// Translation error along the line of sight of the true translation, mm (signed).
+fn along_ray_error_mm(p: &Pose) -> f64 {
+    let t = &scene().truth.t_mm;
+    (p.t_mm - t).dot(&(t / t.norm()))
+}
+
+#[test]
+fn depth_refinement_removes_a_depth_offset_on_a_simulated_scene() {
+    let s = scene();
+    // Sensor depth: the truth's rendered depth, valid wherever the object is.
+    let item = RenderItem { mesh: &s.gpu_mesh, pose: s.truth, instance_id: 1, albedo: [0.5; 3] };
+    let out = renderer().render(ctx(), &[item], &s.k_crop, 224, 224, &RenderOptions::default()).expect("render");
+    let sensor: Vec<f32> = out.depth_mm.clone();
+    let valid: Vec<f32> = sensor.iter().map(|&z| if z > 0.0 { 1.0 } else { 0.0 }).collect();
+    let depth = DepthCrop { sensor_mm: &sensor, valid: &valid };
+    let (q, l) = sim(&SimulatedConfig { sigma: 0.2, seed: common::seed("depth_refine_sim"), ..Default::default() }, 0);
+    let net = NetOutput { res_px: 224, queries: &q, mask_logits: &l };
+    // The true pose pushed 40 mm farther along its ray, with a 1° rotation error.
+    let dir = s.truth.t_mm / s.truth.t_mm.norm();
+    let r = posemble::geometry::rotation::matrix_from_rotvec(&Vector3::new(0.0, 0.0175, 0.0)) * s.truth.r;
+    let start = Pose::new(r, s.truth.t_mm + dir * 40.0);
+    let p = refine_depth_rendered(ctx(), renderer(), &s.gpu_mesh, &net, &s.k_crop, &start, &depth)
+        .expect("depth refinement")
+        .expect("pixels with weight");
+    let (before, after) = (along_ray_error_mm(&start), along_ray_error_mm(&p));
+    eprintln!(
+        "depth refinement: along-ray error {before:.2} → {after:.2} mm, total {:.2} → {:.2} mm",
+        errors(&start).1,
+        errors(&p).1
+    );
+    // One median shift removes a 40 mm offset to within 3 mm (the 1° tilt and the silhouette shrink of the farther
+    // render move the median by a few mm at most).
+    assert!(after.abs() < 3.0, "{before} → {after}");
+    assert!(geodesic_angle_rad(&p.r, &start.r) == 0.0);
+    // Through the estimator: hypotheses (refinement off) then depth refinement; the along-ray error does not grow
+    // and ends within 5 mm. A detection without depth gets a note.
+    let cfg = EstimatorConfig {
+        n_hyp: 300,
+        refine: false,
+        depth_refine: true,
+        seed: common::seed("depth_refine_estimator"),
+        ..Default::default()
+    };
+    let object =
+        ObjectModel { points_mm: &s.points, normals: &s.normals, diameter_mm: s.diameter_mm, mesh: &s.gpu_mesh };
+    let mm = [MemberModel { keys: &s.keys, key_fn: &s.fk }];
+    let det = |id| DetectionInput { detection_id: id, k_crop: s.k_crop, outputs: vec![net] };
+    let r = estimate_with_depth(ctx(), renderer(), &object, &mm, &[det(0), det(1)], &[Some(depth), None], &cfg)
+        .expect("estimate");
+    let e = &r.items[0][0];
+    let (hyp, dr) = (e.pose.expect("pose"), e.depth_refined.unwrap_or_else(|| panic!("{:?}", e.depth_note)));
+    let (before, after) = (along_ray_error_mm(&hyp), along_ray_error_mm(&dr));
+    eprintln!("estimator: hypothesis along-ray error {before:.2} mm → depth-refined {after:.2} mm");
+    assert!(after.abs() <= before.abs().max(1.0) && after.abs() < 5.0, "{before} → {after}");
+    assert!(r.items[1][0].depth_refined.is_none() && r.items[1][0].depth_note.is_some());
+    // Wrong depth-crop count is an error.
+    assert!(estimate_with_depth(ctx(), renderer(), &object, &mm, &[det(0)], &[None, None], &cfg).is_err());
+}
+
+#[test]
+fn estimator_accuracy_degrades_from_sigma_zero_to_heavy_noise_and_wrong_correspondences() {
+    // The harness behind benches/estimator_accuracy.rs at two points, 3 detections each.
+    let mesh = posemble::io::models::load_mesh(common::asset("models/lmo/obj_000005.ply")).expect("model");
+    let scene =
+        posemble::hypotheses::accuracy::SyntheticScene::new(ctx(), renderer(), &mesh, 3, 2000, common::seed("acc"))
+            .expect("scene");
+    let cfg =
+        EstimatorConfig { n_hyp: 200, refine_logz_samples: 1024, seed: common::seed("acc_est"), ..Default::default() };
+    let run = |s, w| posemble::hypotheses::accuracy::accuracy_row(ctx(), renderer(), &scene, s, w, &cfg).expect("row");
+    let (clean, bad) = (run(0.0, 0.0), run(8.0, 0.75));
+    eprintln!("{}", posemble::hypotheses::accuracy::format_table(&[clean.clone(), bad.clone()]));
+    // σ = 0: every refined pose within ADD < 0.1 d; σ = 8 with 75 % wrong: at most one of three.
+    assert_eq!(clean.success_add, 1.0, "{clean:?}");
+    assert!(bad.success_add <= 1.0 / 3.0 + 1e-9 && bad.rot_deg > clean.rot_deg, "{bad:?}");
 }
