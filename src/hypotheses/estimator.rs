@@ -384,7 +384,9 @@ pub fn estimate_with_depth(
             })
             .collect();
         let tb = Instant::now();
-        let results = refine_poses(ctx, &problems, cfg.refine_backend)?;
+        // A failed GPU evaluation leaves every item unrefined with the error as its note (the hypotheses stand).
+        let results = refine_poses(ctx, &problems, cfg.refine_backend)
+            .unwrap_or_else(|e| problems.iter().map(|_| Err(Error::gpu("refinement", e.to_string()))).collect());
         timings.refine_bfgs_s = tb.elapsed().as_secs_f64();
         for ((di, slot, _, _), r) in ready.iter().zip(results) {
             let est = &mut out[*di][*slot];

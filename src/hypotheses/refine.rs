@@ -139,8 +139,7 @@ pub struct BfgsSettings {
     pub gtol: f64,
     /// Iteration cap.
     pub max_iter: usize,
-    /// Stalled (and converged) when an accepted step lowers f by at most `ftol_rel`·max(|f|, 1): 1e-10 for the
-    /// f64 objective, 1e-6 for the GPU's f32 one, whose values are only that precise.
+    /// Stalled (and converged) when an accepted step lowers f by at most `ftol_rel`·max(|f|, 1) (1e-10).
     pub ftol_rel: f64,
 }
 
@@ -392,7 +391,9 @@ pub fn refine_poses(
             }
         }
         RefineBackend::Gpu => {
-            let settings = BfgsSettings { ftol_rel: 1e-6, ..Default::default() };
+            // The same settings as the f64 path: a looser stall test (1e-6, about f32's resolution) stops BFGS after
+            // its first, short step on real scenes; without it a run ends on a failed line search instead.
+            let settings = BfgsSettings::default();
             for group in super::refine_gpu::binding_groups(ctx, ready.iter().map(|(_, (o, _, _))| o))? {
                 let objs: Vec<&Objective> = group.iter().map(|&g| &ready[g].1 .0).collect();
                 let gpu = super::refine_gpu::GpuObjectives::new(ctx, &objs)?;
