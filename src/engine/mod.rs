@@ -239,7 +239,7 @@ pub struct StageTimings {
     pub score_s: f64,
     /// Batch preparation, read-back and selection.
     pub select_s: f64,
-    /// Refinement.
+    /// Refinement (and depth refinement, when on).
     pub refine_s: f64,
     /// Ensemble statistics.
     pub stats_s: f64,
@@ -254,7 +254,7 @@ impl StageTimings {
         self.p3p_s += t.generate_s;
         self.score_s += t.score_s;
         self.select_s += t.select_s + t.prepare_s;
-        self.refine_s += t.refine_s;
+        self.refine_s += t.refine_s + t.depth_refine_s;
     }
 
     /// Sums another call's timings into this one.
@@ -651,7 +651,32 @@ impl<'g> Engine<'g> {
                         .collect(),
                 })
                 .collect();
-            let est = hypotheses::estimate(self.ctx, &self.renderer, &object, &members, &inputs, &est_cfg)?;
+            // Depth crops (sensor depth and its validity, warped like the image) when depth refinement is on.
+            let depth_crops: Vec<(Vec<f32>, Vec<f32>)> = match depth {
+                Some(d) if est_cfg.depth_refine => dets
+                    .iter()
+                    .map(|&i| {
+                        let c = results[i].crop.expect("cropped");
+                        let valid: Vec<f32> = d.depth_mm.iter().map(|&z| if z > 0.0 { 1.0 } else { 0.0 }).collect();
+                        Ok((c.resample_f32(&d.depth_mm, w, h, 1)?, c.resample_f32(&valid, w, h, 1)?))
+                    })
+                    .collect::<Result<_>>()?,
+                _ => Vec::new(),
+            };
+            let depth_in: Vec<Option<hypotheses::DepthCrop>> = if depth_crops.is_empty() {
+                dets.iter().map(|_| None).collect()
+            } else {
+                depth_crops.iter().map(|(s, v)| Some(hypotheses::DepthCrop { sensor_mm: s, valid: v })).collect()
+            };
+            let est = hypotheses::estimate_with_depth(
+                self.ctx,
+                &self.renderer,
+                &object,
+                &members,
+                &inputs,
+                &depth_in,
+                &est_cfg,
+            )?;
             timings.add_estimator(&est.timings);
             for (&i, per_member) in dets.iter().zip(est.items) {
                 results[i].members = per_member;
@@ -669,7 +694,7 @@ impl<'g> Engine<'g> {
                 .filter_map(|e| {
                     // f32 solutions carry |RᵀR − I| up to ~1e-4: project onto SO(3) so files and statistics get
                     // exact rotations.
-                    let p = e.refined.or(e.pose)?;
+                    let p = e.depth_refined.or(e.refined).or(e.pose)?;
                     let r = crate::geometry::rotation::nearest_rotation(&p.r).ok()?;
                     Some((e.member, MemberPose { pose: Pose::new(r, p.t_mm), score: e.score }))
                 })

@@ -38,7 +38,8 @@ pub struct RunConfig {
     pub out: PathBuf,
     /// Stop after this many images (all when None).
     pub max_images: Option<usize>,
-    /// Pass the depth image to the engine when the dataset has one.
+    /// Pass the depth image to the engine when the dataset has one (its depth refinement runs when
+    /// `EstimatorConfig::depth_refine` is on).
     pub use_depth: bool,
     /// A description of the engine's settings; a rerun in the same folder must match it.
     pub fingerprint: Value,
@@ -101,6 +102,7 @@ pub fn image_json(scene_id: u32, im_id: u32, r: &ImageResult, gt_ids: &[Option<u
                         "pose": fin.as_ref().map(pose_json),
                         "score": if e.score.is_finite() { json!(e.score) } else { Value::Null },
                         "refined": e.refined.is_some(),
+                        "depth_refined": e.depth_refined.is_some(),
                         "counts": e.counts,
                         "reason": e.reason,
                         "refine_note": e.refine_note,

@@ -3,13 +3,16 @@
 //! (per-cell z-buffer of projected surface samples) → the best pose per member, then local refinement and an
 //! optional depth refinement. GPU kernels in shaders/hypotheses/, f64 CPU references in [`cpu`].
 
+pub mod accuracy;
 pub mod cpu;
 pub mod estimator;
 pub mod generate;
 pub mod p3p;
 pub mod refine;
+pub mod refine_gpu;
 pub mod score;
 
 pub use estimator::{
-    estimate, DetectionInput, Estimates, EstimatorConfig, KeyFn, MemberEstimate, MemberModel, ObjectModel,
+    estimate, estimate_with_depth, DepthCrop, DetectionInput, Estimates, EstimatorConfig, KeyFn, MemberEstimate,
+    MemberModel, ObjectModel, RefineBackend,
 };

@@ -167,7 +167,7 @@ pub struct InferArgs {
     /// Stop after this many images.
     #[arg(long)]
     pub max_images: Option<usize>,
-    /// Pass depth images to the engine (depth refinement).
+    /// Depth refinement (§4.11) with the dataset's depth images.
     #[arg(long)]
     pub depth: bool,
     /// Skip the reports (BOP evaluation and calibration) even where the dataset has GT.
@@ -229,7 +229,8 @@ pub fn infer_run(a: &InferArgs, eval: bool) -> Result<InferOutput> {
     let mdir = models_dir(&a.dataset, a.models.as_deref());
     let models = ModelSet::load(&mdir)?;
     let opts = a.engine.normalised();
-    let engine = opts.build(ctx, &models)?;
+    let mut engine = opts.build(ctx, &models)?;
+    engine.config.estimator.depth_refine = a.depth;
     let cfg = RunConfig {
         dataset: a.dataset.clone(),
         split: a.test_split.clone(),
