@@ -102,6 +102,8 @@ impl Default for SimulatedEnsemble {
 }
 
 /// Where the members' query images and keys come from.
+// The source is built once per engine; boxing the ensemble would only add an indirection.
+#[allow(clippy::large_enum_variant)]
 pub enum MemberSource {
     /// Trained (or freshly initialised) SurfEmb networks; `object_index` maps obj_id → decoder / key-net index.
     Networks {
@@ -332,7 +334,7 @@ fn hash_u32(parts: &[u64]) -> u32 {
 impl<'g> Engine<'g> {
     /// Prepares every object of `models` for `source`: surface samples (area-uniform, seeded), meshes on the
     /// device, symmetries, and each member's keys of the samples (computed once here).
-    pub fn new(ctx: &'g GpuContext, models: &ModelSet, source: MemberSource, config: EngineConfig) -> Result<Self> {
+    pub fn new(ctx: &'g GpuContext, models: &ModelSet, mut source: MemberSource, config: EngineConfig) -> Result<Self> {
         if source.is_empty() {
             return Err(Error::invalid("engine", "the ensemble has no members"));
         }
@@ -368,7 +370,7 @@ impl<'g> Engine<'g> {
             let sphere = model.mesh.bounding_sphere()?;
             let center_mm = [sphere.center_mm.x, sphere.center_mm.y, sphere.center_mm.z];
             let mesh = GpuMesh::new(ctx, &model.mesh, &format!("obj {}", model.id))?;
-            let (keys, fourier) = match &source {
+            let (keys, fourier) = match &mut source {
                 MemberSource::Simulated(s) => {
                     let fk: Vec<FourierKeys> = (0..s.members)
                         .map(|m| {
@@ -388,8 +390,13 @@ impl<'g> Engine<'g> {
                         let p64: Vec<[f64; 3]> =
                             points_mm.iter().map(|p| [p[0] as f64, p[1] as f64, p[2] as f64]).collect();
                         let pts = normalize_points(&p64, center_mm, sphere.radius_mm);
-                        let bufs = ensemble.keys(ctx, oi, &pts)?;
-                        (bufs.iter().map(|b| b.read(ctx)).collect::<Result<_>>()?, Vec::new())
+                        // Computed once per member and kept on the device by the ensemble's key cache; the
+                        // correspondence stage takes host copies.
+                        ensemble.cache_keys(ctx, oi, &pts)?;
+                        let keys = (0..ensemble.len())
+                            .map(|m| ensemble.read_cached_keys(ctx, m, oi))
+                            .collect::<Result<Vec<_>>>()?;
+                        (keys, Vec::new())
                     }
                     None => continue,
                 },

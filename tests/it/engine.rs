@@ -257,3 +257,44 @@ fn peak_kernel_matches_its_cpu_twin() {
     let peaks = posemble::bench::measure_peaks(ctx(), 4096, 16).expect("peaks");
     assert!(peaks.gflops > 0.0 && peaks.gbytes_per_s > 0.0);
 }
+
+#[test]
+fn engine_runs_real_networks_end_to_end() {
+    // Freshly initialised (untrained) members: the poses mean nothing, but every stage runs on network outputs,
+    // keys come from the SIREN key nets (cached on the device) and the same seed gives the same poses.
+    let ds = BopDataset::open(dataset(), "test").expect("ds");
+    let scene = ds.scene(1).expect("scene");
+    let (gt, info) = scene.gt_and_info().expect("gt");
+    let g = &gt[&1][0];
+    let det = Detection {
+        obj_id: g.obj_id,
+        bbox_xywh_px: info[&1][0].bbox_visib.map(|x| x as f64),
+        score: 1.0,
+        gt_pose: None,
+    };
+    let models = ModelSet::load_ids(dataset().join("models"), &[g.obj_id]).expect("models");
+    let weights: Vec<_> =
+        (0..2).map(|m| posemble::nets::init::init_member(common::seed("engine_nets"), m, 1)).collect();
+    let ensemble = posemble::nets::Ensemble::new(ctx(), &weights).expect("ensemble");
+    let source = MemberSource::Networks { ensemble, object_index: [(g.obj_id, 0)].into(), rotation_ensemble: false };
+    let mut cfg = small_config(1);
+    cfg.crop.res_px = 32;
+    cfg.surface_samples = 500;
+    cfg.estimator.n_hyp = 64;
+    cfg.estimator.refine = false;
+    let e = Engine::new(ctx(), &models, source, cfg).expect("engine");
+    assert_eq!(e.source().label(), "networks");
+    let (rgb, k) = (scene.read_rgb(1).expect("rgb"), scene.camera(1).expect("cam").k);
+    let a = e.estimate(&rgb, &k, &[det], None).expect("a");
+    let b = e.estimate(&rgb, &k, &[det], None).expect("b");
+    let d = &a.detections[0];
+    assert_eq!(d.members.len(), 2, "{:?}", d.reason);
+    for m in &d.members {
+        assert!(m.pose.is_some() || m.reason.is_some(), "member {}: neither pose nor reason", m.member);
+        assert_eq!(m.counts.sampled, 64);
+    }
+    let poses =
+        |r: &posemble::engine::ImageResult| -> Vec<Option<Pose>> { r.detections.iter().map(|d| d.pose()).collect() };
+    assert_eq!(poses(&a), poses(&b));
+    assert!(a.timings.members_s > 0.0);
+}
