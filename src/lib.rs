@@ -7,7 +7,7 @@
 //! ([`nets`] or the simulated source) → correspondences ([`correspondence`]) → P3P, scoring, refinement
 //! ([`hypotheses`]) → ensemble statistics ([`ensemble`]); over data sets: [`engine::runner`], the BOP metrics
 //! ([`bop`]), calibration ([`calibration`]), plots ([`report`]), the debug view ([`debug`]), the benchmark
-//! harness ([`bench`]). Underneath: a wgpu runtime ([`gpu`]), I/O ([`io`]), a rasteriser ([`render`]) and
+//! harness ([`mod@bench`]). Underneath: a wgpu runtime ([`gpu`]), I/O ([`io`]), a rasteriser ([`render`]) and
 //! synthetic BOP scenes ([`synth`]).
 //!
 //! Conventions (stated once): x_cam = R·x_model + t; lengths in mm; R and K row-major in files; pixel (u, v)'s
