@@ -308,7 +308,7 @@ pub fn run_bench(
         rows.push(row("P3P + pruning", n, t.p3p_s, h * nf / 1e6, "M solves/s", floors::p3p(h * nf), &peaks));
         let fsc = floors::score(scored as f64, m);
         rows.push(row("scoring", n, t.score_s, scored as f64 / 1e3, "k hypotheses/s", fsc, &peaks));
-        rows.push(row("refinement (host BFGS)", n, t.refine_s, nf, "members/s", (0.0, 0.0), &peaks));
+        rows.push(row("refinement (BFGS)", n, t.refine_s, nf, "members/s", (0.0, 0.0), &peaks));
         rows.push(row("ensemble statistics", n, t.stats_s, 1.0, "detections/s", (0.0, 0.0), &peaks));
         let all = (fl.0 + fs.0 + floors::p3p(h * nf).0 + fsc.0, fl.1 + fs.1 + floors::p3p(h * nf).1 + fsc.1);
         rows.push(row("whole pipeline (per detection)", n, t.total_s, 1.0, "detections/s", all, &peaks));

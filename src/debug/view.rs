@@ -22,7 +22,8 @@ fn color(c: [u8; 3]) -> Color32 {
 }
 
 fn draw_reliability(ui: &mut egui::Ui, view: &DebugView, side: f32) {
-    let (resp, painter) = ui.allocate_painter(Vec2::new(side + 60.0, side + 40.0), egui::Sense::hover());
+    let legend_h = 16.0 * view.reliability.len() as f32 + 8.0;
+    let (resp, painter) = ui.allocate_painter(Vec2::new(side + 60.0, side + 44.0 + legend_h), egui::Sense::hover());
     let origin = resp.rect.min + Vec2::new(44.0, 8.0);
     let plot = Rect::from_min_size(origin, Vec2::splat(side));
     let to_px = |p: f64, q: f64| Pos2::new(plot.left() + p as f32 * side, plot.bottom() - q as f32 * side);
@@ -73,8 +74,9 @@ fn draw_reliability(ui: &mut egui::Ui, view: &DebugView, side: f32) {
         text,
     );
     for (i, c) in view.reliability.iter().enumerate() {
-        let y = plot.bottom() - 16.0 * (view.reliability.len() - i) as f32 - 4.0;
-        let x = plot.left() + side * 0.30;
+        // Below the axis label, so the legend never hides a curve.
+        let y = plot.bottom() + 44.0 + 16.0 * i as f32;
+        let x = plot.left();
         painter.line_segment([Pos2::new(x, y), Pos2::new(x + 18.0, y)], Stroke::new(3.0, color(c.rgb)));
         painter.text(Pos2::new(x + 24.0, y), egui::Align2::LEFT_CENTER, &c.label, font.clone(), text);
     }
