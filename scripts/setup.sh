@@ -3,9 +3,11 @@
 # lavapipe CPU driver on Debian/Ubuntu when none is found) and silence Mesa's WSI warnings. Idempotent.
 set -euo pipefail
 
+# The loader and at least one ICD manifest in either standard folder. (No `grep -q` under pipefail: its early exit
+# makes ldconfig die of SIGPIPE and the pipeline fail.)
 have_vulkan() {
-  ldconfig -p 2>/dev/null | grep -q 'libvulkan\.so\.1' || return 1
-  ls /usr/share/vulkan/icd.d/*.json /etc/vulkan/icd.d/*.json >/dev/null 2>&1
+  ldconfig -p 2>/dev/null | grep 'libvulkan\.so\.1' >/dev/null || return 1
+  compgen -G '/usr/share/vulkan/icd.d/*.json' >/dev/null || compgen -G '/etc/vulkan/icd.d/*.json' >/dev/null
 }
 
 if ! have_vulkan; then
