@@ -143,7 +143,6 @@ impl MemberSource {
 
 /// One object, prepared once: surface samples, mesh on the device, symmetries, per-member keys.
 struct EngineObject {
-    obj_id: u32,
     points_mm: Vec<[f32; 3]>,
     normals: Vec<[f32; 3]>,
     diameter_mm: f64,
@@ -305,8 +304,7 @@ struct NetKeyFn<'a> {
 
 impl KeyFn for NetKeyFn<'_> {
     fn keys(&self, points_mm: &[[f32; 3]]) -> Vec<f32> {
-        let p64: Vec<[f64; 3]> = points_mm.iter().map(|p| [p[0] as f64, p[1] as f64, p[2] as f64]).collect();
-        let pts = normalize_points(&p64, self.center_mm, self.radius_mm);
+        let pts = normalised_points(points_mm, self.center_mm, self.radius_mm);
         let k = &self.ensemble.keys[self.member][self.object];
         match k.keys(self.ctx, self.ensemble.kernel, &pts).and_then(|b| b.read(self.ctx)) {
             Ok(v) => v,
@@ -317,6 +315,12 @@ impl KeyFn for NetKeyFn<'_> {
             }
         }
     }
+}
+
+/// Model points (mm, f32) normalised by the bounding sphere, as the key net takes them.
+fn normalised_points(points_mm: &[[f32; 3]], center_mm: [f64; 3], radius_mm: f64) -> Vec<f32> {
+    let p64: Vec<[f64; 3]> = points_mm.iter().map(|p| [p[0] as f64, p[1] as f64, p[2] as f64]).collect();
+    normalize_points(&p64, center_mm, radius_mm)
 }
 
 fn hash_u32(parts: &[u64]) -> u32 {
@@ -387,9 +391,7 @@ impl<'g> Engine<'g> {
                 }
                 MemberSource::Networks { ensemble, object_index, .. } => match object_index.get(&model.id) {
                     Some(&oi) => {
-                        let p64: Vec<[f64; 3]> =
-                            points_mm.iter().map(|p| [p[0] as f64, p[1] as f64, p[2] as f64]).collect();
-                        let pts = normalize_points(&p64, center_mm, sphere.radius_mm);
+                        let pts = normalised_points(&points_mm, center_mm, sphere.radius_mm);
                         // Computed once per member and kept on the device by the ensemble's key cache; the
                         // correspondence stage takes host copies.
                         ensemble.cache_keys(ctx, oi, &pts)?;
@@ -404,7 +406,6 @@ impl<'g> Engine<'g> {
             objects.insert(
                 model.id,
                 EngineObject {
-                    obj_id: model.id,
                     points_mm,
                     normals,
                     diameter_mm: model.info.diameter_mm,
@@ -528,6 +529,9 @@ impl<'g> Engine<'g> {
         }
         timings.crop_s = t.elapsed().as_secs_f64();
 
+        // RNG id of each detection, shared by the simulated source and the estimator.
+        let det_ids: Vec<u32> = (0..detections.len()).map(|i| hash_u32(&[frame_id, i as u64])).collect();
+
         // Stage 2: member outputs, [detection][member] = (queries, mask logits).
         let t = Instant::now();
         let mut outputs: Vec<Vec<(Vec<f32>, Vec<f32>)>> = vec![Vec::new(); detections.len()];
@@ -585,7 +589,6 @@ impl<'g> Engine<'g> {
                     )?;
                     let mask = out.visible_mask(i as u32 + 1);
                     let obj = &self.objects[&detections[i].obj_id];
-                    let det_id = hash_u32(&[frame_id, i as u64]);
                     outputs[i] = (0..n_members)
                         .map(|m| {
                             let cfg = SimulatedConfig {
@@ -601,7 +604,7 @@ impl<'g> Engine<'g> {
                                 &obj.points_mm,
                                 &cfg,
                                 m as u32,
-                                det_id,
+                                det_ids[i],
                             )
                         })
                         .collect::<Result<_>>()?;
@@ -617,6 +620,10 @@ impl<'g> Engine<'g> {
         }
         let mut est_cfg = self.config.estimator;
         est_cfg.keep_hypotheses = self.config.keep_debug;
+        // The sensor's validity mask (depth > 0), once per image, when depth refinement will use it.
+        let depth_valid: Option<Vec<f32>> = depth
+            .filter(|_| est_cfg.depth_refine)
+            .map(|d| d.depth_mm.iter().map(|&z| if z > 0.0 { 1.0 } else { 0.0 }).collect());
         for (obj_id, dets) in &by_object {
             let obj = &self.objects[obj_id];
             let object = ObjectModel {
@@ -650,7 +657,7 @@ impl<'g> Engine<'g> {
             let inputs: Vec<DetectionInput> = dets
                 .iter()
                 .map(|&i| DetectionInput {
-                    detection_id: hash_u32(&[frame_id, i as u64]),
+                    detection_id: det_ids[i],
                     k_crop: results[i].crop.expect("cropped").k_crop,
                     outputs: outputs[i]
                         .iter()
@@ -659,13 +666,12 @@ impl<'g> Engine<'g> {
                 })
                 .collect();
             // Depth crops (sensor depth and its validity, warped like the image) when depth refinement is on.
-            let depth_crops: Vec<(Vec<f32>, Vec<f32>)> = match depth {
-                Some(d) if est_cfg.depth_refine => dets
+            let depth_crops: Vec<(Vec<f32>, Vec<f32>)> = match (depth, &depth_valid) {
+                (Some(d), Some(valid)) => dets
                     .iter()
                     .map(|&i| {
                         let c = results[i].crop.expect("cropped");
-                        let valid: Vec<f32> = d.depth_mm.iter().map(|&z| if z > 0.0 { 1.0 } else { 0.0 }).collect();
-                        Ok((c.resample_f32(&d.depth_mm, w, h, 1)?, c.resample_f32(&valid, w, h, 1)?))
+                        Ok((c.resample_f32(&d.depth_mm, w, h, 1)?, c.resample_f32(valid, w, h, 1)?))
                     })
                     .collect::<Result<_>>()?,
                 _ => Vec::new(),
@@ -688,7 +694,6 @@ impl<'g> Engine<'g> {
             for (&i, per_member) in dets.iter().zip(est.items) {
                 results[i].members = per_member;
             }
-            let _ = obj.obj_id;
         }
 
         // Stage 4: ensemble statistics.

@@ -4,7 +4,7 @@
 //! `OUT/images.jsonl`; a rerun with the same configuration skips the images already there, and a different
 //! configuration in the same folder is refused.
 
-use super::{frame_id, Detection, Engine, ImageResult, MemberSource, StageTimings};
+use super::{frame_id, Detection, Engine, ImageResult, StageTimings};
 use crate::ensemble::Representation;
 use crate::io::bop::BopDataset;
 use crate::io::detections::read_detections;
@@ -72,7 +72,8 @@ fn pose_json(p: &Pose) -> Value {
     json!({ "R": p.r_row_major(), "t": [p.t_mm.x, p.t_mm.y, p.t_mm.z] })
 }
 
-fn pose_from_json(v: &Value, path: &Path, field: &str) -> Result<Pose> {
+/// A `{"R": [9], "t": [3]}` pose of the JSON lines; errors name `path` and `field`.
+pub fn pose_from_json(v: &Value, path: &Path, field: &str) -> Result<Pose> {
     let nums = |k: &str, n: usize| -> Result<Vec<f64>> {
         let a =
             v.get(k).and_then(Value::as_array).ok_or_else(|| Error::parse(path, format!("{field}.{k}"), "missing"))?;
@@ -226,6 +227,19 @@ pub fn image_detections(
     Ok((dets, ids))
 }
 
+/// The detections file of `source` grouped by (scene, image); empty for GT crops.
+pub fn detections_by_image(
+    source: &DetectionSource,
+) -> Result<BTreeMap<(u32, u32), Vec<crate::io::detections::Detection>>> {
+    let mut m: BTreeMap<(u32, u32), Vec<_>> = BTreeMap::new();
+    if let DetectionSource::File(p) = source {
+        for d in read_detections(p)? {
+            m.entry((d.scene_id, d.im_id)).or_default().push(d);
+        }
+    }
+    Ok(m)
+}
+
 /// Reads the finished images of an earlier run (a truncated last line from an interruption is dropped).
 fn read_done(path: &Path) -> Result<Vec<Value>> {
     if !path.is_file() {
@@ -289,16 +303,7 @@ pub fn run_dataset(
     let done_keys: BTreeSet<(u64, u64)> =
         done.iter().filter_map(|v| Some((v.get("scene_id")?.as_u64()?, v.get("im_id")?.as_u64()?))).collect();
     let images_resumed = images.iter().filter(|(s, i)| done_keys.contains(&(*s as u64, *i as u64))).count();
-    let file_dets: BTreeMap<(u32, u32), Vec<crate::io::detections::Detection>> = match &cfg.detections {
-        DetectionSource::File(p) => {
-            let mut m: BTreeMap<(u32, u32), Vec<_>> = BTreeMap::new();
-            for d in read_detections(p)? {
-                m.entry((d.scene_id, d.im_id)).or_default().push(d);
-            }
-            m
-        }
-        DetectionSource::GtCrops => BTreeMap::new(),
-    };
+    let file_dets = detections_by_image(&cfg.detections)?;
     let mut out = std::fs::OpenOptions::new().append(true).open(&jsonl).map_err(|e| Error::io(&jsonl, e))?;
     let mut timings = StageTimings::default();
     let mut scenes: BTreeMap<u32, crate::io::bop::Scene> = BTreeMap::new();
@@ -346,7 +351,6 @@ pub fn run_dataset(
         .filter(|v| wanted.contains(&(v["scene_id"].as_u64().unwrap_or(0), v["im_id"].as_u64().unwrap_or(0))))
         .collect();
     let (member_csvs, ensemble_csv, n_dets, n_mean) = write_csvs(&cfg.out, &jsonl, &done, engine.members())?;
-    let _ = matches!(engine.source(), MemberSource::Simulated(_));
     Ok(RunSummary {
         images: images.len(),
         images_resumed,

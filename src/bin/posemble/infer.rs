@@ -5,7 +5,9 @@ use crate::bop_eval::EvalArgs;
 use crate::calibration::plots_for_domain;
 use anyhow::{Context, Result};
 use posemble::calibration::evaluation::{evaluate_dataset, DomainReport, EvalConfig as CalEvalConfig};
-use posemble::engine::runner::{image_detections, run_dataset, run_images, DetectionSource, RunConfig, RunSummary};
+use posemble::engine::runner::{
+    image_detections, pose_from_json, run_dataset, run_images, DetectionSource, RunConfig, RunSummary,
+};
 use posemble::engine::{DetectionResult, Engine, EngineConfig, MemberSource, SimulatedEnsemble};
 use posemble::ensemble::Representation;
 use posemble::gpu::GpuContext;
@@ -293,38 +295,30 @@ fn reports(ctx: &GpuContext, renderer: &posemble::render::Renderer, a: &InferArg
     };
     let bop_dir = a.out.join("bop");
     std::fs::create_dir_all(&bop_dir).map_err(|e| Error::io(&bop_dir, e))?;
-    let mut member_ar = Vec::new();
     let mut files = Vec::new();
-    for (i, csv) in s.member_csvs.iter().enumerate() {
-        let rep = crate::bop_eval::run_eval(&eval_args, csv, Some((ctx, renderer)), &format!("bop member {i:02}"))?;
-        let p = bop_dir.join(format!("member_{i:02}.json"));
+    // One evaluation: run, write bop/NAME.json, return the summary.
+    let mut eval_to = |args: &EvalArgs, csv: &Path, label: &str, name: &str| -> Result<Value> {
+        let rep = crate::bop_eval::run_eval(args, csv, Some((ctx, renderer)), label)?;
+        let p = bop_dir.join(format!("{name}.json"));
         std::fs::write(&p, rep.to_json().to_pretty()).map_err(|e| Error::io(&p, e))?;
         files.push(p);
-        member_ar.push(rep.summary());
+        Ok(rep.summary())
+    };
+    let ar_of =
+        |v: &Value| json!({ "AR": v["AR"], "AR_VSD": v["AR_VSD"], "AR_MSSD": v["AR_MSSD"], "AR_MSPD": v["AR_MSPD"] });
+    let mut member_ar = Vec::new();
+    for (i, csv) in s.member_csvs.iter().enumerate() {
+        member_ar.push(eval_to(&eval_args, csv, &format!("bop member {i:02}"), &format!("member_{i:02}"))?);
     }
-    let rep = crate::bop_eval::run_eval(&eval_args, &s.ensemble_csv, Some((ctx, renderer)), "bop ensemble")?;
-    let p = bop_dir.join("ensemble_mean.json");
-    std::fs::write(&p, rep.to_json().to_pretty()).map_err(|e| Error::io(&p, e))?;
-    files.push(p);
-    let ens = rep.summary();
+    let ens = eval_to(&eval_args, &s.ensemble_csv, "bop ensemble", "ensemble_mean")?;
     // The paper's split: the ensemble mean on in-domain and on out-of-domain GT instances only.
     let mut by_domain = serde_json::Map::new();
     for dom in ["in-domain", "out-of-domain"] {
         let args = EvalArgs { split: dom.into(), ..eval_args.clone() };
-        let r =
-            crate::bop_eval::run_eval(&args, &s.ensemble_csv, Some((ctx, renderer)), &format!("bop ensemble {dom}"))?;
-        let p = bop_dir.join(format!("ensemble_mean_{}.json", dom.replace('-', "_")));
-        std::fs::write(&p, r.to_json().to_pretty()).map_err(|e| Error::io(&p, e))?;
-        files.push(p);
-        let v = r.summary();
-        by_domain.insert(
-            dom.into(),
-            json!({ "AR": v["AR"], "AR_VSD": v["AR_VSD"], "AR_MSSD": v["AR_MSSD"], "AR_MSPD": v["AR_MSPD"] }),
-        );
+        let name = format!("ensemble_mean_{}", dom.replace('-', "_"));
+        by_domain.insert(dom.into(), ar_of(&eval_to(&args, &s.ensemble_csv, &format!("bop ensemble {dom}"), &name)?));
     }
     let field = |v: &Value, k: &str| v.get(k).and_then(Value::as_f64);
-    let ar_of =
-        |v: &Value| json!({ "AR": v["AR"], "AR_VSD": v["AR_VSD"], "AR_MSSD": v["AR_MSSD"], "AR_MSPD": v["AR_MSPD"] });
     let mut baseline = serde_json::Map::new();
     for k in ["AR", "AR_VSD", "AR_MSSD", "AR_MSPD"] {
         let xs: Vec<f64> = member_ar.iter().filter_map(|v| field(v, k)).collect();
@@ -420,16 +414,7 @@ fn debug_detection<'g>(
     source: &DetectionSource,
     index: usize,
 ) -> Result<(u32, u32, DetectionResult, Vec<DetectionResult>)> {
-    let file_dets = match source {
-        DetectionSource::File(p) => {
-            let mut m: BTreeMap<(u32, u32), Vec<_>> = BTreeMap::new();
-            for d in posemble::io::detections::read_detections(p)? {
-                m.entry((d.scene_id, d.im_id)).or_default().push(d);
-            }
-            m
-        }
-        DetectionSource::GtCrops => BTreeMap::new(),
-    };
+    let file_dets = posemble::engine::runner::detections_by_image(source)?;
     let mut seen = 0;
     for (scene_id, im_id) in run_images(ds)? {
         let scene = ds.scene(scene_id)?;
@@ -563,12 +548,6 @@ pub struct DemoArgs {
     pub engine: EngineOpts,
 }
 
-fn pose_from(v: &Value) -> Option<posemble::Pose> {
-    let r: Vec<f64> = v.get("R")?.as_array()?.iter().filter_map(Value::as_f64).collect();
-    let t: Vec<f64> = v.get("t")?.as_array()?.iter().filter_map(Value::as_f64).collect();
-    posemble::Pose::from_bop(&r, &t).ok()
-}
-
 /// Per detection: GT, mean, std and error vs GT (read back from the run's JSON lines, as a user's tool would).
 fn detection_table(dataset: &Path, run: &RunSummary, models_dir: &Path) -> Result<Vec<Value>> {
     use posemble::ensemble::{align_to, ContinuousMode};
@@ -586,7 +565,8 @@ fn detection_table(dataset: &Path, run: &RunSummary, models_dir: &Path) -> Resul
         for d in v["detections"].as_array().into_iter().flatten() {
             let obj_id = d["obj_id"].as_u64().unwrap_or(0) as u32;
             let gt = d["gt_id"].as_u64().and_then(|g| gt_list.and_then(|l| l.get(g as usize))).map(|g| g.pose);
-            let mean = d["ensemble"].get("mean_pose").and_then(pose_from);
+            let mean =
+                d["ensemble"].get("mean_pose").and_then(|v| pose_from_json(v, &run.images_jsonl, "mean_pose").ok());
             let syms = info.get(&obj_id).map(|i| i.symmetries.clone()).unwrap_or_default();
             let err = match (gt, mean) {
                 (Some(g), Some(m)) => align_to(&g, &m, &syms, ContinuousMode::Exact).ok().map(|a| {
