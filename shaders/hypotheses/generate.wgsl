@@ -9,7 +9,8 @@
 struct Params {
     n_items: u32,
     groups_x: u32,
-    _pad1: u32,
+    // 0, set by the host; P3P's compensated arithmetic reads it (see p3p_opaque in p3p.wgsl).
+    opaque_zero: u32,
     _pad2: u32,
 }
 
@@ -36,6 +37,7 @@ fn write(g: u32, r: mat3x3<f32>, t: vec3<f32>, status: u32, n_sol: u32) {
 
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    p3p_opaque_bits = params.opaque_zero;
     let it = items[wg.y];
     let h = wg.x * 64u + lid;
     if h >= it.n_hyp {

@@ -28,6 +28,15 @@ const P3P_NEWTON_STEPS: i32 = 12;
 const P3P_MAX_RESIDUAL: f32 = 1e-4;
 // Two solutions whose depths agree within this (relative) are one.
 const P3P_SAME_DEPTH: f32 = 1e-4;
+// Compensated Newton steps of the final polish, run only below this Hadamard ratio of the Jacobian.
+const P3P_POLISH_STEPS: i32 = 3;
+const P3P_POLISH_BELOW: f32 = 3e-2;
+// Below this eigenvalue ratio, or with a root quality q above P3P_FAN_Q·(1 + |γ|), the lines are seeded as a fan
+// (tilts P3P_FAN_TILT_SMALL and _LARGE towards e1 and e2).
+const P3P_FAN_RATIO: f32 = 1e-2;
+const P3P_FAN_Q: f32 = 1e-4;
+const P3P_FAN_TILT_SMALL: f32 = 0.02;
+const P3P_FAN_TILT_LARGE: f32 = 0.06;
 
 fn p3p_cofactor(m: mat3x3<f32>) -> mat3x3<f32> {
     return mat3x3<f32>(cross(m[1], m[2]), cross(m[2], m[0]), cross(m[0], m[1]));
@@ -50,31 +59,9 @@ fn p3p_finite3(v: vec3<f32>) -> bool {
     return p3p_finite(v.x) && p3p_finite(v.y) && p3p_finite(v.z);
 }
 
-// The best-conditioned real root (largest |p'|) of g³ + p2 g² + p1 g + p0: Cardano for one real root, the
-// trigonometric form for three; then Newton steps kept only while |p| decreases.
-fn p3p_cubic_root(p2: f32, p1: f32, p0: f32) -> f32 {
-    let a = p1 - p2 * p2 / 3.0;
-    let b = (2.0 * p2 * p2 * p2 - 9.0 * p2 * p1) / 27.0 + p0;
-    let c = b * b / 4.0 + a * a * a / 27.0;
-    var g = -p2 / 3.0;
-    if c > 0.0 {
-        let sc = sqrt(c);
-        let hb = -0.5 * b;
-        g = p3p_cbrt(hb + sc) + p3p_cbrt(hb - sc) - p2 / 3.0;
-    } else if a < 0.0 {
-        let arg = clamp(3.0 * b / (2.0 * a) * sqrt(-3.0 / a), -1.0, 1.0);
-        let amp = 2.0 * sqrt(-a / 3.0);
-        let th = acos(arg) / 3.0;
-        var best = -1.0;
-        for (var k = 0; k < 3; k++) {
-            let r = amp * cos(th - 2.0943951 * f32(k)) - p2 / 3.0;
-            let d = abs((3.0 * r + 2.0 * p2) * r + p1);
-            if d > best {
-                best = d;
-                g = r;
-            }
-        }
-    }
+// Newton steps on g³ + p2 g² + p1 g + p0 from g, each kept only while |p| decreases.
+fn p3p_cubic_newton(p2: f32, p1: f32, p0: f32, g_in: f32) -> f32 {
+    var g = g_in;
     var fg = ((g + p2) * g + p1) * g + p0;
     for (var i = 0; i < 4; i++) {
         let df = (3.0 * g + 2.0 * p2) * g + p1;
@@ -90,6 +77,54 @@ fn p3p_cubic_root(p2: f32, p1: f32, p0: f32) -> f32 {
         fg = fnew;
     }
     return g;
+}
+
+struct P3pRoots {
+    n: i32,
+    g: vec3<f32>,
+}
+
+// Candidate real roots of g³ + p2 g² + p1 g + p0, each Newton-polished: the three of the trigonometric form, or
+// Cardano's real root plus the real part of its complex pair. The pair's real part is a candidate because in f32
+// a real root next to a near-double pair may come out complex (or the other way round); the eigenframe re-solve
+// then decides which candidate is a root.
+fn p3p_cubic_candidates(p2: f32, p1: f32, p0: f32) -> P3pRoots {
+    var r: P3pRoots;
+    let a = p1 - p2 * p2 / 3.0;
+    let b = (2.0 * p2 * p2 * p2 - 9.0 * p2 * p1) / 27.0 + p0;
+    let c = b * b / 4.0 + a * a * a / 27.0;
+    if c > 0.0 {
+        let sc = sqrt(c);
+        let hb = -0.5 * b;
+        let uv = p3p_cbrt(hb + sc) + p3p_cbrt(hb - sc);
+        r.n = 2;
+        r.g = vec3<f32>(uv - p2 / 3.0, -0.5 * uv - p2 / 3.0, 0.0);
+    } else if a < 0.0 {
+        let arg = clamp(3.0 * b / (2.0 * a) * sqrt(-3.0 / a), -1.0, 1.0);
+        let amp = 2.0 * sqrt(-a / 3.0);
+        let th = acos(arg) / 3.0;
+        r.n = 3;
+        r.g = amp * cos(vec3<f32>(th, th - 2.0943951, th - 4.1887902)) - vec3<f32>(p2 / 3.0);
+    } else {
+        r.n = 1;
+        r.g = vec3<f32>(-p2 / 3.0, 0.0, 0.0);
+    }
+    for (var k = 0; k < r.n; k++) {
+        r.g[k] = p3p_cubic_newton(p2, p1, p0, r.g[k]);
+    }
+    // Best-conditioned (largest |p'|) first.
+    for (var i = 0; i < r.n; i++) {
+        for (var j = i + 1; j < r.n; j++) {
+            let di = abs((3.0 * r.g[i] + 2.0 * p2) * r.g[i] + p1);
+            let dj = abs((3.0 * r.g[j] + 2.0 * p2) * r.g[j] + p1);
+            if dj > di {
+                let tmp = r.g[i];
+                r.g[i] = r.g[j];
+                r.g[j] = tmp;
+            }
+        }
+    }
+    return r;
 }
 
 // Unit eigenvector of symmetric m for eigenvalue s: the longest cross product of two rows of M − sI.
@@ -150,6 +185,70 @@ fn p3p_eig0(m: mat3x3<f32>) -> P3pEig {
     return r;
 }
 
+struct P3pFrame {
+    ok: bool,
+    gamma: f32,
+    // |f / f'| at γ in the final eigenframe: the distance to the nearest root as Newton sees it (≈ rounding for a
+    // root, large where γ sits at a local minimum of |det| that is no root).
+    q: f32,
+    e0: vec3<f32>,
+    e1: vec3<f32>,
+    ratio: f32,
+}
+
+// Re-solves det(D1 + γ D2) = 0 in the eigenframe F of the current estimate (four passes, the frame following γ):
+// when D1 + γ D2 is close to rank 1 the root is ill-conditioned in the expanded cubic, while in F the small
+// eigenvalues are plain matrix entries. Returns γ, the eigenvectors of the two non-zero eigenvalues (world frame),
+// their ratio −σ2/σ1 and the root quality q.
+fn p3p_frame_solve(d1: mat3x3<f32>, d2: mat3x3<f32>, gamma0: f32) -> P3pFrame {
+    var out: P3pFrame;
+    out.ok = false;
+    var gamma = gamma0;
+    var fr = mat3x3<f32>(vec3<f32>(1.0, 0.0, 0.0), vec3<f32>(0.0, 1.0, 0.0), vec3<f32>(0.0, 0.0, 1.0));
+    var eg = p3p_eig0(d1 + gamma * d2);
+    var q = 3.0e38;
+    for (var outer = 0; outer < 4; outer++) {
+        if !eg.ok {
+            return out;
+        }
+        let f0 = fr * eg.e0;
+        let f1 = normalize(fr * eg.e1 - dot(fr * eg.e1, f0) * f0);
+        fr = mat3x3<f32>(f0, f1, cross(f0, f1));
+        let ad1 = transpose(fr) * d1 * fr;
+        let ad2 = transpose(fr) * d2 * fr;
+        var fg = determinant(ad1 + gamma * ad2);
+        var dfg = p3p_sum_mul(p3p_cofactor(ad1 + gamma * ad2), ad2);
+        for (var it = 0; it < 2; it++) {
+            if dfg == 0.0 {
+                break;
+            }
+            let ng = gamma - fg / dfg;
+            let nf = determinant(ad1 + ng * ad2);
+            if !(abs(nf) < abs(fg)) {
+                break;
+            }
+            gamma = ng;
+            fg = nf;
+            dfg = p3p_sum_mul(p3p_cofactor(ad1 + gamma * ad2), ad2);
+        }
+        q = select(3.0e38, abs(fg / dfg), dfg != 0.0);
+        if fg == 0.0 {
+            q = 0.0;
+        }
+        eg = p3p_eig0(ad1 + gamma * ad2);
+    }
+    if !eg.ok || !p3p_finite(gamma) {
+        return out;
+    }
+    out.ok = true;
+    out.gamma = gamma;
+    out.q = q;
+    out.e0 = fr * eg.e0;
+    out.e1 = fr * eg.e1;
+    out.ratio = -eg.s2 / eg.s1;
+    return out;
+}
+
 // Newton on the three distance equations r_ij = (λi − λj)² + 2λiλj·c_ij − a_ij, with c_ij = 1 − y_i·y_j =
 // ½‖y_i − y_j‖² computed without cancellation (λi² − 2b λiλj + λj² loses every digit in f32 for close rays),
 // and the closed-form inverse of the sparse Jacobian. Returns λ and Σ|r| in w.
@@ -194,6 +293,165 @@ fn p3p_refine(l_in: vec3<f32>, a: vec3<f32>, c: vec3<f32>) -> vec4<f32> {
     res = abs(d12 * d12 + 2.0 * l.x * l.y * c.x - a.x) + abs(d13 * d13 + 2.0 * l.x * l.z * c.y - a.y)
         + abs(d23 * d23 + 2.0 * l.y * l.z * c.z - a.z);
     return vec4<f32>(l, res);
+}
+
+// Compensated (double-f32) arithmetic for the final polish: a value is hi + lo with |lo| ≤ ½ulp(hi), lane-wise
+// over vec3. Two-sum and Dekker's two-product are exact in IEEE f32 — provided the compiler neither
+// re-associates nor fuses them, which lavapipe's NIR does (measured: fma not fused, two-sum wrong half the
+// time). Every intermediate those identities depend on goes through `p3p_opaque`, an XOR with bits the compiler
+// cannot know (a uniform the host fills with 0, copied into `p3p_opaque_bits` by each kernel calling p3p_solve).
+var<private> p3p_opaque_bits: u32;
+
+fn p3p_opaque(x: vec3<f32>) -> vec3<f32> {
+    return bitcast<vec3<f32>>(bitcast<vec3<u32>>(x) ^ vec3<u32>(p3p_opaque_bits));
+}
+
+struct P3pDf3 {
+    hi: vec3<f32>,
+    lo: vec3<f32>,
+}
+
+fn p3p_two_sum(a: vec3<f32>, b: vec3<f32>) -> P3pDf3 {
+    let s = p3p_opaque(a + b);
+    let bb = p3p_opaque(s - a);
+    return P3pDf3(s, (a - (s - bb)) + (b - bb));
+}
+
+fn p3p_quick_two_sum(a: vec3<f32>, b: vec3<f32>) -> P3pDf3 {
+    let s = p3p_opaque(a + b);
+    return P3pDf3(s, b - (s - a));
+}
+
+// Veltkamp's split into two 12-bit halves, so every partial product below is exact.
+fn p3p_split(a: vec3<f32>) -> P3pDf3 {
+    let c = p3p_opaque(4097.0 * a);
+    let hi = c - p3p_opaque(c - a);
+    return P3pDf3(hi, a - hi);
+}
+
+fn p3p_two_prod(a: vec3<f32>, b: vec3<f32>) -> P3pDf3 {
+    let p = p3p_opaque(a * b);
+    let sa = p3p_split(a);
+    let sb = p3p_split(b);
+    return P3pDf3(p, (((sa.hi * sb.hi - p) + sa.hi * sb.lo) + sa.lo * sb.hi) + sa.lo * sb.lo);
+}
+
+fn p3p_df_add(a: P3pDf3, b: P3pDf3) -> P3pDf3 {
+    let s = p3p_two_sum(a.hi, b.hi);
+    let t = p3p_two_sum(a.lo, b.lo);
+    let u = p3p_quick_two_sum(s.hi, s.lo + t.hi);
+    return p3p_quick_two_sum(u.hi, u.lo + t.lo);
+}
+
+fn p3p_df_sub(a: P3pDf3, b: P3pDf3) -> P3pDf3 {
+    return p3p_df_add(a, P3pDf3(-b.hi, -b.lo));
+}
+
+fn p3p_df_mul(a: P3pDf3, b: P3pDf3) -> P3pDf3 {
+    let p = p3p_two_prod(a.hi, b.hi);
+    return p3p_quick_two_sum(p.hi, p.lo + (a.hi * b.lo + a.lo * b.hi));
+}
+
+struct P3pPolish {
+    ok: bool,
+    // Depths along the caller's (unnormalised) bearings: x_cam,i = mu_i · y_i.
+    mu: vec3<f32>,
+    // x_cam,0 and the differences x_cam,0 − x_cam,1, x_cam,0 − x_cam,2 (formed before rounding to f32).
+    p0: vec3<f32>,
+    v1: vec3<f32>,
+    v2: vec3<f32>,
+}
+
+// Newton on ‖μi yi − μj yj‖² = ‖xi − xj‖² for the caller's f32 bearings y and model points x, every residual
+// evaluated in double-f32 (lanes = the pairs 01, 02, 12), the Jacobian in f32. This is what takes the f32 path
+// from ~1e-3 to the accuracy the f32 input itself allows on ill-conditioned triplets: the f32 Newton above stalls
+// where the distance equations' Jacobian is near-singular, because its residuals are only good to ~1e-7.
+fn p3p_polish(y0: vec3<f32>, y1: vec3<f32>, y2: vec3<f32>, x0: vec3<f32>, x1: vec3<f32>, x2: vec3<f32>, mu0: vec3<f32>) -> P3pPolish {
+    var out: P3pPolish;
+    out.ok = false;
+    let z = vec3<f32>(0.0);
+    // a_ij = ‖xi − xj‖², lanes (01, 02, 12), exact differences then compensated squares.
+    let dx = p3p_two_sum(vec3<f32>(x0.x, x0.x, x1.x), -vec3<f32>(x1.x, x2.x, x2.x));
+    let dy = p3p_two_sum(vec3<f32>(x0.y, x0.y, x1.y), -vec3<f32>(x1.y, x2.y, x2.y));
+    let dz = p3p_two_sum(vec3<f32>(x0.z, x0.z, x1.z), -vec3<f32>(x1.z, x2.z, x2.z));
+    let a = p3p_df_add(p3p_df_add(p3p_df_mul(dx, dx), p3p_df_mul(dy, dy)), p3p_df_mul(dz, dz));
+    let asum = a.hi.x + a.hi.y + a.hi.z;
+    // Bearings per lane: the first and second point of each pair, per coordinate.
+    let ya = mat3x3<f32>(vec3<f32>(y0.x, y0.x, y1.x), vec3<f32>(y0.y, y0.y, y1.y), vec3<f32>(y0.z, y0.z, y1.z));
+    let yb = mat3x3<f32>(vec3<f32>(y1.x, y2.x, y2.x), vec3<f32>(y1.y, y2.y, y2.y), vec3<f32>(y1.z, y2.z, y2.z));
+    var mu = P3pDf3(mu0, z);
+    var res = 3.0e38;
+    for (var it = 0; it < P3P_POLISH_STEPS; it++) {
+        let ma = P3pDf3(mu.hi.xxy, mu.lo.xxy);
+        let mb = P3pDf3(mu.hi.yzz, mu.lo.yzz);
+        var vh: mat3x3<f32>;
+        var sq = P3pDf3(z, z);
+        for (var c = 0; c < 3; c++) {
+            let v = p3p_df_sub(p3p_df_mul(ma, P3pDf3(ya[c], z)), p3p_df_mul(mb, P3pDf3(yb[c], z)));
+            vh[c] = v.hi;
+            sq = p3p_df_add(sq, p3p_df_mul(v, v));
+        }
+        let rd = p3p_df_sub(sq, a);
+        let r = rd.hi + rd.lo;
+        res = abs(r.x) + abs(r.y) + abs(r.z);
+        // Rows of J: pair k's V_k = (vh[0][k], vh[1][k], vh[2][k]); ∂r_ij/∂μi = 2 V·yi, ∂r_ij/∂μj = −2 V·yj.
+        let v01 = vec3<f32>(vh[0].x, vh[1].x, vh[2].x);
+        let v02 = vec3<f32>(vh[0].y, vh[1].y, vh[2].y);
+        let v12 = vec3<f32>(vh[0].z, vh[1].z, vh[2].z);
+        let j = mat3x3<f32>(
+            vec3<f32>(2.0 * dot(v01, y0), 2.0 * dot(v02, y0), 0.0),
+            vec3<f32>(-2.0 * dot(v01, y1), 0.0, 2.0 * dot(v12, y1)),
+            vec3<f32>(0.0, -2.0 * dot(v02, y2), -2.0 * dot(v12, y2)),
+        );
+        let det = dot(j[0], cross(j[1], j[2]));
+        if det == 0.0 || !p3p_finite(det) {
+            break;
+        }
+        let step = -(transpose(p3p_cofactor(j)) * r) / det;
+        if !p3p_finite3(step) {
+            break;
+        }
+        mu = p3p_df_add(mu, P3pDf3(step, z));
+    }
+    // Residual after the last step.
+    let ma = P3pDf3(mu.hi.xxy, mu.lo.xxy);
+    let mb = P3pDf3(mu.hi.yzz, mu.lo.yzz);
+    var sq = P3pDf3(z, z);
+    for (var c = 0; c < 3; c++) {
+        let v = p3p_df_sub(p3p_df_mul(ma, P3pDf3(ya[c], z)), p3p_df_mul(mb, P3pDf3(yb[c], z)));
+        sq = p3p_df_add(sq, p3p_df_mul(v, v));
+    }
+    let rd = p3p_df_sub(sq, a);
+    let r = rd.hi + rd.lo;
+    let res_end = abs(r.x) + abs(r.y) + abs(r.z);
+    if !(res_end <= P3P_MAX_RESIDUAL * asum) || !(min(mu.hi.x, min(mu.hi.y, mu.hi.z)) > 0.0) {
+        return out;
+    }
+    let m0 = P3pDf3(vec3<f32>(mu.hi.x), vec3<f32>(mu.lo.x));
+    let m1 = P3pDf3(vec3<f32>(mu.hi.y), vec3<f32>(mu.lo.y));
+    let m2 = P3pDf3(vec3<f32>(mu.hi.z), vec3<f32>(mu.lo.z));
+    let p0 = p3p_df_mul(m0, P3pDf3(y0, z));
+    let d1 = p3p_df_sub(p0, p3p_df_mul(m1, P3pDf3(y1, z)));
+    let d2 = p3p_df_sub(p0, p3p_df_mul(m2, P3pDf3(y2, z)));
+    out.mu = mu.hi + mu.lo;
+    out.p0 = p0.hi + p0.lo;
+    out.v1 = d1.hi + d1.lo;
+    out.v2 = d2.hi + d2.lo;
+    out.ok = p3p_finite3(out.p0) && p3p_finite3(out.v1) && p3p_finite3(out.v2);
+    return out;
+}
+
+// Hadamard ratio |det J| / Π‖row_i(J)‖ ∈ [0, 1] of the distance equations' Jacobian at λ: 1 for orthogonal rows,
+// → 0 towards the danger cylinder, where f32 Newton leaves an error of ~1e-7 / ratio and the polish is needed.
+fn p3p_hadamard_ratio(l: vec3<f32>, c: vec3<f32>) -> f32 {
+    let x11 = l.x - l.y + l.y * c.x;
+    let x12 = l.y - l.x + l.x * c.x;
+    let x21 = l.x - l.z + l.z * c.y;
+    let x23 = l.z - l.x + l.x * c.y;
+    let x32 = l.y - l.z + l.z * c.z;
+    let x33 = l.z - l.y + l.y * c.z;
+    let det = abs(x11 * x23 * x32 + x12 * x21 * x33);
+    return det / (length(vec2<f32>(x11, x12)) * length(vec2<f32>(x21, x23)) * length(vec2<f32>(x32, x33)));
 }
 
 // All poses with λ_i·y_i = R·x_i + t, λ_i > 0 (at most 4); y_i are normalised here.
@@ -257,47 +515,30 @@ fn p3p_solve(y0_in: vec3<f32>, y1_in: vec3<f32>, y2_in: vec3<f32>, x0: vec3<f32>
     if !(abs(c3) > 0.0) {
         return res;
     }
-    var gamma = p3p_cubic_root(c2 / c3, c1 / c3, c0 / c3);
-    if !p3p_finite(gamma) {
-        return res;
-    }
-    // Re-solve det(D1 + γ D2) = 0 in the eigenframe F of the current estimate (four times, the frame following γ).
-    var fr = mat3x3<f32>(vec3<f32>(1.0, 0.0, 0.0), vec3<f32>(0.0, 1.0, 0.0), vec3<f32>(0.0, 0.0, 1.0));
-    var eg = p3p_eig0(d1 + gamma * d2);
-    for (var outer = 0; outer < 4; outer++) {
-        if !eg.ok {
-            return res;
+    // Candidate roots re-solved in their eigenframes, best-conditioned first; the next one is tried only while
+    // none is a clean root, and the one Newton calls closest to a root wins.
+    let roots = p3p_cubic_candidates(c2 / c3, c1 / c3, c0 / c3);
+    var fs: P3pFrame;
+    fs.ok = false;
+    for (var k = 0; k < roots.n; k++) {
+        if fs.ok && fs.q <= P3P_FAN_Q * (1.0 + abs(fs.gamma)) {
+            break;
         }
-        let f0 = fr * eg.e0;
-        let f1 = normalize(fr * eg.e1 - dot(fr * eg.e1, f0) * f0);
-        fr = mat3x3<f32>(f0, f1, cross(f0, f1));
-        let ad1 = transpose(fr) * d1 * fr;
-        let ad2 = transpose(fr) * d2 * fr;
-        var fg = determinant(ad1 + gamma * ad2);
-        for (var it = 0; it < 2; it++) {
-            let dfg = p3p_sum_mul(p3p_cofactor(ad1 + gamma * ad2), ad2);
-            if dfg == 0.0 {
-                break;
-            }
-            let ng = gamma - fg / dfg;
-            let nf = determinant(ad1 + ng * ad2);
-            if !(abs(nf) < abs(fg)) {
-                break;
-            }
-            gamma = ng;
-            fg = nf;
+        if !p3p_finite(roots.g[k]) {
+            continue;
         }
-        eg = p3p_eig0(ad1 + gamma * ad2);
+        let f = p3p_frame_solve(d1, d2, roots.g[k]);
+        if f.ok && f.ratio >= -P3P_RATIO_TOL && (!fs.ok || f.q < fs.q) {
+            fs = f;
+        }
     }
-    if !eg.ok {
+    if !fs.ok {
         return res;
     }
-    let e0 = fr * eg.e0;
-    let e1 = fr * eg.e1;
-    let ratio = -eg.s2 / eg.s1;
-    if !(ratio >= -P3P_RATIO_TOL) {
-        return res;
-    }
+    let gamma = fs.gamma;
+    let e0 = fs.e0;
+    let e1 = fs.e1;
+    let ratio = fs.ratio;
     let s0 = sqrt(max(ratio, 0.0));
     // The second conic: the pencil member farther from D0 = D1 + γ D2.
     var k = d2;
@@ -309,14 +550,28 @@ fn p3p_solve(y0_in: vec3<f32>, y1_in: vec3<f32>, y2_in: vec3<f32>, x0: vec3<f32>
     let xx_inv = transpose(mat3x3<f32>(cross(d13, nx), cross(nx, d12), cross(d12, d13))) * (1.0 / detx);
     let av = vec3<f32>(a12, a13, a23);
     var lams: array<vec3<f32>, 4>;
-    var n_lines = 2;
-    if s0 == 0.0 {
-        n_lines = 1;
+    // The two lines e0 ∓ s0·e1 of the degenerate conic. When D0 is nearly rank 1 (small ratio) or γ is no clean
+    // root (a near-triple root cluster that f32 cannot resolve), the lines and even e1 are uncertain while every
+    // solution still lies near the plane e0·λ = 0: then a fan of lines tilted towards e1 and e2 seeds Newton, and
+    // the residual check and deduplication keep only true, distinct solutions.
+    var lines: array<vec3<f32>, 10>;
+    lines[0] = e0 - s0 * e1;
+    lines[1] = e0 + s0 * e1;
+    var n_lines = select(2, 1, s0 == 0.0);
+    if ratio < P3P_FAN_RATIO || fs.q > P3P_FAN_Q * (1.0 + abs(gamma)) {
+        let e2 = cross(e0, e1);
+        for (var j = 0; j < 2; j++) {
+            let h = select(P3P_FAN_TILT_SMALL, P3P_FAN_TILT_LARGE, j == 1);
+            lines[n_lines] = e0 + h * e1;
+            lines[n_lines + 1] = e0 - h * e1;
+            lines[n_lines + 2] = e0 + h * e2;
+            lines[n_lines + 3] = e0 - h * e2;
+            n_lines += 4;
+        }
     }
     for (var si = 0; si < n_lines; si++) {
-        let s = select(-s0, s0, si == 0);
         // The line u·λ = 0, parametrised as λ ∝ t·p + q with p, q orthonormal and orthogonal to u.
-        let u = normalize(e0 - s * e1);
+        let u = normalize(lines[si]);
         var axis = vec3<f32>(1.0, 0.0, 0.0);
         if abs(u.y) <= abs(u.x) && abs(u.y) <= abs(u.z) {
             axis = vec3<f32>(0.0, 1.0, 0.0);
@@ -374,6 +629,21 @@ fn p3p_solve(y0_in: vec3<f32>, y1_in: vec3<f32>, y2_in: vec3<f32>, x0: vec3<f32>
             if !(l.x > 0.0 && l.y > 0.0 && l.z > 0.0) || !(lr.w <= P3P_MAX_RESIDUAL * (a12 + a13 + a23)) {
                 continue;
             }
+            // The compensated polish on the caller's input; the f32 solution stands if it fails.
+            var v1 = y0 * l.x - y1 * l.y;
+            var v2 = y0 * l.x - y2 * l.z;
+            var p0 = scale * (y0 * l.x);
+            var pol: P3pPolish;
+            pol.ok = false;
+            if p3p_hadamard_ratio(l, cv) < P3P_POLISH_BELOW {
+                pol = p3p_polish(y0_in, y1_in, y2_in, x0, x1, x2, l * scale / ny);
+            }
+            if pol.ok {
+                l = pol.mu * ny / scale;
+                v1 = pol.v1 / scale;
+                v2 = pol.v2 / scale;
+                p0 = pol.p0;
+            }
             var dup = false;
             for (var j = 0u; j < res.count; j++) {
                 let dl = abs(lams[j] - l);
@@ -384,11 +654,9 @@ fn p3p_solve(y0_in: vec3<f32>, y1_in: vec3<f32>, y2_in: vec3<f32>, x0: vec3<f32>
             if dup || res.count >= 4u {
                 continue;
             }
-            let v1 = y0 * l.x - y1 * l.y;
-            let v2 = y0 * l.x - y2 * l.z;
             let r = mat3x3<f32>(v1, v2, cross(v1, v2)) * xx_inv;
-            // Back to the caller's units: t = s·t' − R·x0 with t' = λ1'·y0 (the shifted x0 is the origin).
-            let t = scale * (y0 * l.x) - r * x0;
+            // Back to the caller's units: t = x_cam,0 − R·x0.
+            let t = p0 - r * x0;
             if p3p_finite3(r[0] + r[1] + r[2] + t) {
                 lams[res.count] = l;
                 res.r[res.count] = r;

@@ -14,7 +14,8 @@ struct Solution {
 struct Params {
     n: u32,
     groups_x: u32,
-    _pad0: u32,
+    // 0, set by the host; read so the compiler cannot treat it as a constant (see p3p_opaque).
+    opaque_zero: u32,
     _pad1: u32,
 }
 
@@ -29,6 +30,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
     if i >= params.n {
         return;
     }
+    p3p_opaque_bits = params.opaque_zero;
     let p = problems[i];
     let res = p3p_solve(p.bearings[0].xyz, p.bearings[1].xyz, p.bearings[2].xyz, p.points[0].xyz, p.points[1].xyz, p.points[2].xyz);
     for (var k = 0u; k < res.count; k++) {

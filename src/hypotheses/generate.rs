@@ -43,6 +43,7 @@ pub fn generate_gpu(ctx: &GpuContext, batch: &GpuBatch) -> Result<()> {
         &k,
         "hypotheses generate",
         &[&batch.items.buffer, &batch.draws.buffer, &batch.points.buffer, &batch.normals.buffer, &batch.hyps.buffer],
+        // [n_items, groups_x, opaque_zero (must be 0: P3P's compensated arithmetic), pad]
         bytemuck::cast_slice(&[batch.len() as u32, gx, 0, 0]),
         (gx, batch.len() as u32),
     )

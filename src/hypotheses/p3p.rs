@@ -42,14 +42,20 @@ const RATIO_TOL: f64 = 0.1;
 /// Most negative line ∩ conic discriminant, relative to its terms, still read as a tangent point.
 const DISC_TOL: f64 = 0.1;
 /// Newton steps on the distance equations.
-const NEWTON_STEPS: usize = 12;
+const NEWTON_STEPS: usize = 40;
 /// Relative residual Σ|r| / Σa below which Newton stops, and the one a solution must reach (f32: 1e-7, 1e-4).
 const NEWTON_STOP: f64 = 1e-15;
 const MAX_RESIDUAL: f64 = 1e-8;
 /// Two solutions whose depths agree within this (relative) are one.
-const SAME_DEPTH: f64 = 1e-4;
+const SAME_DEPTH: f64 = 1e-8;
 /// Eigenframe re-solves of γ (each of two safeguarded Newton steps).
 const FRAME_PASSES: usize = 4;
+/// Below this eigenvalue ratio, or with a root quality q above FAN_Q·(1 + |γ|), the lines are also seeded as a
+/// fan (tilts FAN_TILT_SMALL and FAN_TILT_LARGE towards e1 and e2): as the f32 kernel.
+const FAN_RATIO: f64 = 1e-2;
+const FAN_Q: f64 = 1e-4;
+const FAN_TILT_SMALL: f64 = 0.02;
+const FAN_TILT_LARGE: f64 = 0.06;
 
 /// Solves P3P from the first three correspondences of `bearings` (unit vectors in the camera frame; they are
 /// normalised again here) and `points` (model frame): every pose with λ_i·bearing_i = R·point_i + t, λ_i > 0 is
@@ -100,37 +106,22 @@ pub fn p3p(bearings: &[Vector3<f64>], points: &[Vector3<f64>], out: &mut Vec<Pos
     if !(c3.abs() > 0.0) {
         return 0;
     }
-    let Some(mut gamma) = cubic_real_root(c2 / c3, c1 / c3, c0 / c3) else { return 0 };
-    // Re-solve det(D1 + γ D2) = 0 in the eigenframe F of the current estimate, the frame following γ.
-    let mut frame = Matrix3::identity();
-    let Some(mut eig) = eig_known_zero(&(d1 + d2 * gamma)) else { return 0 };
-    for _ in 0..FRAME_PASSES {
-        let f0 = frame * eig.0;
-        let f1e = frame * eig.1;
-        let f1 = (f1e - f0 * f1e.dot(&f0)).normalize();
-        frame = Matrix3::from_columns(&[f0, f1, f0.cross(&f1)]);
-        let (ad1, ad2) = (frame.transpose() * d1 * frame, frame.transpose() * d2 * frame);
-        let mut fg = (ad1 + ad2 * gamma).determinant();
-        for _ in 0..2 {
-            let dfg = cofactor(&(ad1 + ad2 * gamma)).component_mul(&ad2).sum();
-            if dfg == 0.0 {
-                break;
-            }
-            let ng = gamma - fg / dfg;
-            let nf = (ad1 + ad2 * ng).determinant();
-            if !(nf.abs() < fg.abs()) {
-                break;
-            }
-            (gamma, fg) = (ng, nf);
+    // Candidate roots re-solved in their eigenframes, best-conditioned first; the next one is tried only while none
+    // is a clean root, and the one Newton calls closest to a root wins.
+    let (roots, n_roots) = cubic_candidates(c2 / c3, c1 / c3, c0 / c3);
+    let mut best: Option<FrameRoot> = None;
+    for &g in &roots[..n_roots] {
+        if best.as_ref().is_some_and(|b| b.q <= FAN_Q * (1.0 + b.gamma.abs())) {
+            break;
         }
-        let Some(e) = eig_known_zero(&(ad1 + ad2 * gamma)) else { return 0 };
-        eig = e;
+        if let Some(f) = frame_solve(&d1, &d2, g) {
+            if f.ratio >= -RATIO_TOL && best.as_ref().is_none_or(|b| f.q < b.q) {
+                best = Some(f);
+            }
+        }
     }
-    let (e0, e1) = (frame * eig.0, frame * eig.1);
-    let ratio = -eig.3 / eig.2;
-    if !(ratio >= -RATIO_TOL) {
-        return 0;
-    }
+    let Some(fs) = best else { return 0 };
+    let (gamma, e0, e1, ratio) = (fs.gamma, fs.e0, fs.e1, fs.ratio);
     let s0 = ratio.max(0.0).sqrt();
     // The second conic: the pencil member farther from D0 = D1 + γ D2.
     let k = if gamma.abs() * d2.norm() > d1.norm() { d1 } else { d2 };
@@ -138,10 +129,22 @@ pub fn p3p(bearings: &[Vector3<f64>], points: &[Vector3<f64>], out: &mut Vec<Pos
     let Some(xx_inv) = xx.try_inverse() else { return 0 };
     let a = [a12, a13, a23];
     let mut lams: Vec<Vector3<f64>> = Vec::with_capacity(4);
-    let lines: &[f64] = if s0 == 0.0 { &[0.0] } else { &[s0, -s0] };
-    for &s in lines {
+    // The two lines e0 ∓ s0·e1 of the degenerate conic, plus, when D0 is nearly rank 1 or γ is no clean root, a
+    // fan of lines tilted towards e1 and e2 (as the f32 kernel; every seed still has to pass Newton's residual check).
+    let mut lines = [Vector3::zeros(); 10];
+    lines[0] = e0 - e1 * s0;
+    lines[1] = e0 + e1 * s0;
+    let mut n_lines = if s0 == 0.0 { 1 } else { 2 };
+    if ratio < FAN_RATIO || fs.q > FAN_Q * (1.0 + gamma.abs()) {
+        let e2 = e0.cross(&e1);
+        for h in [FAN_TILT_SMALL, FAN_TILT_LARGE] {
+            lines[n_lines..n_lines + 4].copy_from_slice(&[e0 + e1 * h, e0 - e1 * h, e0 + e2 * h, e0 - e2 * h]);
+            n_lines += 4;
+        }
+    }
+    for line in &lines[..n_lines] {
         // The line u·λ = 0, parametrised as λ ∝ t·p + q with p, q orthonormal and orthogonal to u.
-        let u = (e0 - e1 * s).normalize();
+        let u = line.normalize();
         let axis = if u.y.abs() <= u.x.abs() && u.y.abs() <= u.z.abs() {
             Vector3::y()
         } else if u.z.abs() <= u.x.abs() && u.z.abs() <= u.y.abs() {
@@ -217,28 +220,10 @@ fn cofactor(m: &Matrix3<f64>) -> Matrix3<f64> {
     Matrix3::from_columns(&[c1.cross(&c2), c2.cross(&c0), c0.cross(&c1)])
 }
 
-/// The best-conditioned real root (largest |p'|) of γ³ + p2 γ² + p1 γ + p0: Cardano for one real root, the
-/// trigonometric form for three; then up to four Newton steps, each kept only if |p| decreases.
-fn cubic_real_root(p2: f64, p1: f64, p0: f64) -> Option<f64> {
-    let a = p1 - p2 * p2 / 3.0;
-    let b = (2.0 * p2 * p2 * p2 - 9.0 * p2 * p1) / 27.0 + p0;
-    let c = b * b / 4.0 + a * a * a / 27.0;
-    let dp = |g: f64| (3.0 * g + 2.0 * p2) * g + p1;
-    let mut g = if c > 0.0 {
-        let c = c.sqrt();
-        let hb = -0.5 * b;
-        (hb + c).cbrt() + (hb - c).cbrt() - p2 / 3.0
-    } else if a < 0.0 {
-        let arg = (3.0 * b / (2.0 * a) * (-3.0 / a).sqrt()).clamp(-1.0, 1.0);
-        let (amp, th) = (2.0 * (-a / 3.0).sqrt(), arg.acos() / 3.0);
-        (0..3)
-            .map(|k| amp * (th - 2.0943951023931953 * k as f64).cos() - p2 / 3.0)
-            .fold((f64::NAN, -1.0), |best, r| if dp(r).abs() > best.1 { (r, dp(r).abs()) } else { best })
-            .0
-    } else {
-        -p2 / 3.0 // triple root
-    };
+/// Newton steps on γ³ + p2 γ² + p1 γ + p0 from `g`, each kept only if |p| decreases.
+fn cubic_newton(p2: f64, p1: f64, p0: f64, mut g: f64) -> f64 {
     let f = |g: f64| ((g + p2) * g + p1) * g + p0;
+    let dp = |g: f64| (3.0 * g + 2.0 * p2) * g + p1;
     let mut fg = f(g);
     for _ in 0..4 {
         let df = dp(g);
@@ -252,7 +237,91 @@ fn cubic_real_root(p2: f64, p1: f64, p0: f64) -> Option<f64> {
         }
         (g, fg) = (n, fnew);
     }
-    g.is_finite().then_some(g)
+    g
+}
+
+/// Candidate real roots of γ³ + p2 γ² + p1 γ + p0, Newton-polished, largest |p'| first: the three of the trigonometric form, or
+/// Cardano's real root plus the real part of its complex pair (next to a near-double pair a real root may come out
+/// complex in finite precision; the eigenframe re-solve decides which candidate is a root).
+/// Returns the candidates and their count.
+fn cubic_candidates(p2: f64, p1: f64, p0: f64) -> ([f64; 3], usize) {
+    let a = p1 - p2 * p2 / 3.0;
+    let b = (2.0 * p2 * p2 * p2 - 9.0 * p2 * p1) / 27.0 + p0;
+    let c = b * b / 4.0 + a * a * a / 27.0;
+    let (mut g, n) = if c > 0.0 {
+        let c = c.sqrt();
+        let hb = -0.5 * b;
+        let uv = (hb + c).cbrt() + (hb - c).cbrt();
+        ([uv - p2 / 3.0, -0.5 * uv - p2 / 3.0, 0.0], 2)
+    } else if a < 0.0 {
+        let arg = (3.0 * b / (2.0 * a) * (-3.0 / a).sqrt()).clamp(-1.0, 1.0);
+        let (amp, th) = (2.0 * (-a / 3.0).sqrt(), arg.acos() / 3.0);
+        (std::array::from_fn(|k| amp * (th - 2.0943951023931953 * k as f64).cos() - p2 / 3.0), 3)
+    } else {
+        ([-p2 / 3.0, 0.0, 0.0], 1) // triple root
+    };
+    let mut kept = 0;
+    for k in 0..n {
+        let r = cubic_newton(p2, p1, p0, g[k]);
+        if r.is_finite() {
+            g[kept] = r;
+            kept += 1;
+        }
+    }
+    // Best-conditioned (largest |p'|) first.
+    let dp = |g: f64| ((3.0 * g + 2.0 * p2) * g + p1).abs();
+    g[..kept].sort_by(|a, b| dp(*b).total_cmp(&dp(*a)));
+    (g, kept)
+}
+
+/// A root γ of det(D1 + γ D2) re-solved in its eigenframe, with the two non-zero eigenvectors (world frame), their
+/// ratio −σ2/σ1, and q = |f/f'| at γ in the final frame (≈ rounding for a root; large where γ sits at a local
+/// minimum of |det| that is no root).
+struct FrameRoot {
+    gamma: f64,
+    q: f64,
+    e0: Vector3<f64>,
+    e1: Vector3<f64>,
+    ratio: f64,
+}
+
+/// Re-solves det(D1 + γ D2) = 0 in the eigenframe F of the current estimate, the frame following γ: when
+/// D1 + γ D2 is close to rank 1 the root is ill-conditioned in the expanded cubic, while in F the small
+/// eigenvalues are plain matrix entries.
+fn frame_solve(d1: &Matrix3<f64>, d2: &Matrix3<f64>, mut gamma: f64) -> Option<FrameRoot> {
+    let mut frame = Matrix3::identity();
+    let mut eig = eig_known_zero(&(d1 + d2 * gamma))?;
+    let mut q = f64::INFINITY;
+    for _ in 0..FRAME_PASSES {
+        let f0 = frame * eig.0;
+        let f1e = frame * eig.1;
+        let f1 = (f1e - f0 * f1e.dot(&f0)).normalize();
+        frame = Matrix3::from_columns(&[f0, f1, f0.cross(&f1)]);
+        let (ad1, ad2) = (frame.transpose() * d1 * frame, frame.transpose() * d2 * frame);
+        let dfn = |g: f64| cofactor(&(ad1 + ad2 * g)).component_mul(&ad2).sum();
+        let mut fg = (ad1 + ad2 * gamma).determinant();
+        let mut dfg = dfn(gamma);
+        for _ in 0..2 {
+            if dfg == 0.0 {
+                break;
+            }
+            let ng = gamma - fg / dfg;
+            let nf = (ad1 + ad2 * ng).determinant();
+            if !(nf.abs() < fg.abs()) {
+                break;
+            }
+            (gamma, fg, dfg) = (ng, nf, dfn(ng));
+        }
+        q = if fg == 0.0 {
+            0.0
+        } else if dfg != 0.0 {
+            (fg / dfg).abs()
+        } else {
+            f64::INFINITY
+        };
+        eig = eig_known_zero(&(ad1 + ad2 * gamma))?;
+    }
+    gamma.is_finite().then(|| FrameRoot { gamma, q, e0: frame * eig.0, e1: frame * eig.1, ratio: -eig.3 / eig.2 })
 }
 
 /// Eigenpairs of the two non-zero eigenvalues of a symmetric 3×3 `m` known to be singular, largest |σ| first:
@@ -425,6 +494,7 @@ pub fn solve_gpu_raw_with(
             &kernel,
             "p3p solve",
             &[&input.buffer, &sols.buffer, &counts.buffer],
+            // [n, groups_x, opaque_zero (must be 0: the kernel's compensated arithmetic), pad]
             bytemuck::cast_slice(&[n as u32, gx, 0, 0]),
             (gx, gy),
         )?;

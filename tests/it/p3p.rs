@@ -39,25 +39,17 @@ pub fn cpu_accuracy(seed: u64, n: usize) -> (f64, f64, usize) {
 }
 
 #[test]
-fn cpu_true_pose_among_solutions_on_random_problems() {
-    // 20 000 here (debug build); the full 100 000 run is the ignored test below and the p3p bench.
-    let (share, med, _) = cpu_accuracy(common::seed("p3p_cpu_random"), 20_000);
-    eprintln!("cpu f64: truth among solutions {share:.6}, median rotation error {med:.3e} rad");
+fn cpu_true_pose_among_solutions_100k() {
+    // 100 000 problems, about a second in the (optimised) test profile.
+    let (share, med, sols) = cpu_accuracy(common::seed("p3p_cpu_random_100k"), 100_000);
+    eprintln!("cpu f64 100k: truth among solutions {share:.6}, median rotation error {med:.3e} rad, {sols} solutions");
     assert!(share >= 0.9999, "share {share}");
     assert!(med < 1e-10, "median rotation error {med}");
 }
 
-#[test]
-#[ignore = "the full 100 000-problem CPU run (a few seconds in release); run with --ignored"]
-fn cpu_true_pose_among_solutions_100k() {
-    let (share, med, sols) = cpu_accuracy(common::seed("p3p_cpu_random_100k"), 100_000);
-    eprintln!("cpu f64 100k: truth among solutions {share:.6}, median rotation error {med:.3e} rad, {sols} solutions");
-    assert!(share >= 0.9999, "share {share}");
-}
-
 /// "True pose among the solutions" for the f32 GPU path: some solution within 1e-3 rad of the true rotation and
-/// 1e-3 relative translation error (f32 carries ~7 digits; on the worst-conditioned 0.05 % of random triplets the
-/// exact f64 solver loses 1e-4 rad to the f32 rounding of the input alone).
+/// 1e-3 relative translation error. f32 carries ~7 digits, and on the worst-conditioned ~0.01 % of random triplets
+/// the exact f64 solver, fed the same f32-rounded input, already misses this tolerance: that is the floor.
 const GPU_ROT_TOL_RAD: f64 = 1e-3;
 const GPU_REL_T_TOL: f64 = 1e-3;
 
@@ -90,16 +82,110 @@ fn gpu_true_pose_among_solutions_and_agrees_with_cpu() {
     let share = hit as f64 / n as f64;
     errs.sort_by(|a, b| a.total_cmp(b));
     let (med, p95, max) = (errs[errs.len() / 2], errs[errs.len() * 95 / 100], errs[errs.len() - 1]);
+    // The floor: the exact f64 solver on the f32-rounded input the GPU saw.
+    let r32 = |v: &Vector3<f64>| v.map(|c| c as f32 as f64);
+    let floor_hits = probs
+        .iter()
+        .filter(|p| {
+            p3p(&p.bearings.map(|v| r32(&v)), &p.points.map(|v| r32(&v)), &mut cpu);
+            let (rot, tr) = best_error(&cpu, &p.truth);
+            rot < GPU_ROT_TOL_RAD && tr < GPU_REL_T_TOL
+        })
+        .count();
     eprintln!(
-        "gpu f32 100k: truth among solutions {share:.6}; rotation error median {med:.3e}, p95 {p95:.3e}, max \
-         {max:.3e} rad; same count as cpu {same_count}/{n}, gpu solutions near a cpu one {matched}/{gpu_total}"
+        "gpu f32 100k: truth among solutions {share:.6} (f64 on the same f32 input: {:.6}); rotation error median \
+         {med:.3e}, p95 {p95:.3e}, max {max:.3e} rad; same count as cpu {same_count}/{n}, gpu solutions near a cpu one \
+         {matched}/{gpu_total}",
+        floor_hits as f64 / n as f64
     );
-    // KNOWN SHORTFALL: 99.95 % where the issue asks 99.99 %; the misses are listed and classified by the
-    // ignored `gpu_failure_dump` (about half limited by the triplet's conditioning). This guards the level.
-    assert!(share >= 0.9993, "share {share}");
+    assert!(share >= 0.9999, "share {share}");
     assert!(med <= 1e-5, "median rotation error {med}");
     assert!(same_count as f64 >= 0.998 * n as f64, "count agreement {same_count}/{n}");
     assert!(matched as f64 >= 0.999 * gpu_total as f64, "solution agreement {matched}/{gpu_total}");
+}
+
+/// The compensated arithmetic the f32 polish stands on (shaders/hypotheses/p3p.wgsl: two-sum, Dekker's two-product,
+/// double-f32 add and multiply), run on the device on fresh random inputs spanning 12 decades and checked against
+/// f64: two-sum and two-product must be exact (hi + lo equals the exact result, which f64 holds), the double-f32
+/// add and multiply within 2⁻⁴⁴ relative. Slots are poisoned with NaN first. Without the `p3p_opaque` guards
+/// lavapipe's compiler breaks these identities (measured: fma unfused, two-sum wrong half the time).
+#[test]
+fn compensated_arithmetic_is_exact_on_the_device() {
+    const KERNEL: &str = r#"// requires: hypotheses/p3p.wgsl
+struct Problem { bearings: array<vec4<f32>, 3>, points: array<vec4<f32>, 3>, }
+struct Solution { rt: array<vec4<f32>, 3>, }
+struct Params { n: u32, groups_x: u32, opaque_zero: u32, _pad1: u32, }
+@group(0) @binding(0) var<storage, read> problems: array<Problem>;
+@group(0) @binding(1) var<storage, read_write> solutions: array<Solution>;
+@group(0) @binding(2) var<storage, read_write> counts: array<u32>;
+@group(0) @binding(3) var<uniform> params: Params;
+@compute @workgroup_size(64)
+fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    p3p_opaque_bits = params.opaque_zero;
+    let i = (wg.y * params.groups_x + wg.x) * 64u + lid;
+    if i >= params.n { return; }
+    let a = problems[i].bearings[0].xyz;
+    let b = problems[i].bearings[1].xyz;
+    let alo = problems[i].bearings[2].xyz;
+    let s = p3p_two_sum(a, b);
+    let p = p3p_two_prod(a, b);
+    let sum = p3p_df_add(P3pDf3(a, alo), P3pDf3(b, vec3<f32>(0.0)));
+    let prod = p3p_df_mul(P3pDf3(a, alo), P3pDf3(b, vec3<f32>(0.0)));
+    var o: Solution;
+    o.rt[0] = vec4<f32>(s.hi, 0.0);
+    o.rt[1] = vec4<f32>(s.lo, 0.0);
+    o.rt[2] = vec4<f32>(p.hi, 0.0);
+    solutions[i * 4u] = o;
+    o.rt[0] = vec4<f32>(p.lo, 0.0);
+    o.rt[1] = vec4<f32>(sum.hi, 0.0);
+    o.rt[2] = vec4<f32>(sum.lo, 0.0);
+    solutions[i * 4u + 1u] = o;
+    o.rt[0] = vec4<f32>(prod.hi, 0.0);
+    o.rt[1] = vec4<f32>(prod.lo, 0.0);
+    solutions[i * 4u + 2u] = o;
+    counts[i] = 3u;
+}
+"#;
+    let mut rng = CounterRng::new(common::seed("p3p_compensated_arithmetic"), [4, 0, 0]);
+    let n = 4096;
+    let val = |rng: &mut CounterRng| {
+        let m = rng.next_f64() * 2.0 - 1.0;
+        (m * 10f64.powf(rng.next_f64() * 12.0 - 6.0)) as f32
+    };
+    let probs: Vec<GpuProblem> = (0..n)
+        .map(|_| {
+            let a = [val(&mut rng), val(&mut rng), val(&mut rng)];
+            // A low part below half an ulp of the high part, as a double-f32 value has.
+            let lo = a.map(|x| x * (rng.next_f64() as f32 - 0.5) * f32::EPSILON);
+            let b = [val(&mut rng), val(&mut rng), val(&mut rng)];
+            GpuProblem {
+                bearings: [[a[0], a[1], a[2], 0.0], [b[0], b[1], b[2], 0.0], [lo[0], lo[1], lo[2], 0.0]],
+                points: [[0.0; 4]; 3],
+            }
+        })
+        .collect();
+    let src = posemble::gpu::shaders::resolve(KERNEL);
+    let (raw, counts) =
+        posemble::hypotheses::p3p::solve_gpu_raw_with(ctx(), "p3p compensated arithmetic test", &src, &probs)
+            .expect("gpu");
+    let mut worst = [0.0f64; 2];
+    for i in 0..n {
+        assert_eq!(counts[i], 3, "problem {i} not written");
+        let (s0, s1, s2) = (raw[i * 4].rt, raw[i * 4 + 1].rt, raw[i * 4 + 2].rt);
+        for c in 0..3 {
+            let (a, b, alo) =
+                (probs[i].bearings[0][c] as f64, probs[i].bearings[1][c] as f64, probs[i].bearings[2][c] as f64);
+            // f64 holds a + b and a·b of two f32 exactly.
+            assert_eq!(s0[0][c] as f64 + s0[1][c] as f64, a + b, "two-sum {i}.{c}: {a} + {b}");
+            assert_eq!(s0[2][c] as f64 + s1[0][c] as f64, a * b, "two-product {i}.{c}: {a} · {b}");
+            let (sum, prod) = (s1[1][c] as f64 + s1[2][c] as f64, s2[0][c] as f64 + s2[1][c] as f64);
+            let (sum_ref, prod_ref) = (a + alo + b, (a + alo) * b);
+            worst[0] = worst[0].max((sum - sum_ref).abs() / (a.abs() + b.abs()));
+            worst[1] = worst[1].max((prod - prod_ref).abs() / prod_ref.abs().max(f64::MIN_POSITIVE));
+        }
+    }
+    eprintln!("double-f32 on the device: add rel. error ≤ {:.2e}, mul ≤ {:.2e}", worst[0], worst[1]);
+    assert!(worst[0] <= 2f64.powi(-44) && worst[1] <= 2f64.powi(-44), "double-f32 error {worst:?}");
 }
 
 #[test]
