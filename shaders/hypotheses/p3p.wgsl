@@ -1,13 +1,15 @@
 // Lambda Twist P3P (Persson & Nordberg, ECCV 2018) in f32 with safeguards for single precision: the twin of
-// src/hypotheses/p3p.rs (f64, same steps). Functions only: kernels that solve P3P name this file in their
-// `// requires:` line. Steps: normalise the model points (shift to X1, unit RMS distance) so every coefficient is
-// O(1); the best-conditioned real root γ of det(D1 + γ D2), re-solved in the eigenframe of its estimate
-// (where the near-zero eigenvalues are matrix entries, not cancellations of O(1) terms); the two lines of the
-// degenerate conic D1 + γ D2, each intersected with a second conic of the pencil through an orthonormal
-// parametrisation of the line (no division by a small line coefficient); both intersections always (a clamped
-// near-zero discriminant gives the tangent point, Newton separates them); depths from the best-conditioned
-// distance equation; Newton on the three distance equations; a residual check rejects unconverged candidates
-// and duplicates are dropped. The pose is mapped back at the end (t = s·t' − R·X1).
+// src/hypotheses/p3p.rs (f64, same steps, whose module doc says why each is there). Functions only: kernels that
+// solve P3P name this file in their `// requires:` line and must first copy a uniform the host sets to 0 into
+// `p3p_opaque_bits` (see p3p_opaque). Steps: normalise the model points (shift to X1, unit RMS distance) so every
+// coefficient is O(1); candidate roots γ of det(D1 + γ D2), each re-solved in the eigenframe of its estimate (where
+// the near-zero eigenvalues are matrix entries, not cancellations of O(1) terms), best-conditioned first, the one
+// closest to a root winning; the two lines of the degenerate conic D1 + γ D2 (plus a fan of tilted lines when D0
+// is nearly rank 1 or γ is no clean root), each intersected with a second conic of the pencil through an
+// orthonormal parametrisation of the line; both intersections always (a clamped near-zero discriminant gives the
+// tangent point, Newton separates them); depths from the best-conditioned distance equation; Newton on the three
+// distance equations; a residual check; on ill-conditioned solutions a double-f32 Newton polish on the caller's
+// input; duplicates dropped. The pose is mapped back at the end (t = x_cam,0 − R·X0).
 
 struct P3pResult {
     count: u32,

@@ -14,14 +14,25 @@
 //! product.
 //!
 //! The safeguards (why f32 needed them, measured on 100 000 random problems in tests/it/p3p.rs): the model points
-//! are normalised (shift to X1, unit RMS distance); γ is the best-conditioned real root (largest |p'(γ)|), and is
-//! re-solved in the eigenframe of its estimate, because when D1 + γ D2 is close to rank 1 the root is
-//! ill-conditioned in the expanded cubic (p'(γ) = σ1·σ2·(e3ᵀ D2 e3) is small) while in that frame the small
-//! eigenvalues are plain matrix entries; the eigenvectors are the longest cross product of two rows of M − σI
-//! (no division by a component that can vanish); each line is parametrised orthonormally (no division by its
-//! smallest coefficient); both intersections are always tried (a clamped discriminant gives the tangent point);
-//! Newton uses the cancellation-free c_ij = 1 − b_ij = ½‖y_i − y_j‖²; a residual check drops unconverged
-//! candidates and duplicates are merged.
+//! are normalised (shift to X1, unit RMS distance); every candidate root of the cubic (the three real ones, or
+//! Cardano's root plus the real part of its complex pair) is re-solved in the eigenframe of its estimate, best
+//! conditioned (largest |p'(γ)|) first, the next one only while none is a clean root: when D1 + γ D2 is close to
+//! rank 1 the root is ill-conditioned in the expanded cubic (p'(γ) = σ1·σ2·(e3ᵀ D2 e3) is small) while in that
+//! frame the small eigenvalues are plain matrix entries, and near a root cluster f32 may even turn the real root
+//! complex, so the winner is the candidate that Newton calls closest to a root (q = |f/f'|); the eigenvectors are
+//! the longest cross product of two rows of M − σI (no division by a component that can vanish); when D0 is nearly
+//! rank 1 (ratio < 1e-2) or γ is no clean root, the two lines are uncertain but every solution lies near the plane
+//! e0·λ = 0, so a fan of eight lines tilted towards e1 and e2 seeds Newton as well; each line is parametrised
+//! orthonormally (no division by its smallest coefficient); both intersections are always tried (a clamped
+//! discriminant gives the tangent point); Newton uses the cancellation-free c_ij = 1 − b_ij = ½‖y_i − y_j‖²; a
+//! residual check drops unconverged candidates and duplicates are merged.
+//!
+//! One step is f32-only: near the danger cylinder the distance equations' Jacobian is near-singular, and f32
+//! Newton stalls with residuals of ~1e-7, i.e. rotation errors up to 1e-2, far above what the f32 input itself
+//! allows. There the kernel polishes each solution with three Newton steps on the caller's un-normalised input
+//! whose residuals are evaluated in double-f32 (two-sum, Dekker's two-product), guarded against compiler
+//! re-association (`p3p_opaque` in the kernel; the launch's `opaque_zero` uniform must be 0). This path needs no
+//! such polish: its Newton already runs in f64.
 
 // `!(x > 0.0)` is deliberate throughout: it also rejects NaN, which `x <= 0.0` would let through.
 #![allow(clippy::neg_cmp_op_on_partial_ord, clippy::nonminimal_bool)]
