@@ -364,6 +364,31 @@ struct P3pPolish {
     v2: vec3<f32>,
 }
 
+struct P3pPolishResidual {
+    // r_ij = ‖μi yi − μj yj‖² − a_ij for the lanes (01, 02, 12), rounded to f32.
+    r: vec3<f32>,
+    // Column c: coordinate c of V_ij = μi yi − μj yj per lane (high parts), for the Jacobian.
+    v: mat3x3<f32>,
+}
+
+// The polish's residuals in double-f32; ya / yb hold, per coordinate (column), the first / second bearing of each
+// lane's pair, a the double-f32 ‖xi − xj‖².
+fn p3p_polish_residual(mu: P3pDf3, ya: mat3x3<f32>, yb: mat3x3<f32>, a: P3pDf3) -> P3pPolishResidual {
+    let z = vec3<f32>(0.0);
+    let ma = P3pDf3(mu.hi.xxy, mu.lo.xxy);
+    let mb = P3pDf3(mu.hi.yzz, mu.lo.yzz);
+    var out: P3pPolishResidual;
+    var sq = P3pDf3(z, z);
+    for (var c = 0; c < 3; c++) {
+        let v = p3p_df_sub(p3p_df_mul(ma, P3pDf3(ya[c], z)), p3p_df_mul(mb, P3pDf3(yb[c], z)));
+        out.v[c] = v.hi;
+        sq = p3p_df_add(sq, p3p_df_mul(v, v));
+    }
+    let rd = p3p_df_sub(sq, a);
+    out.r = rd.hi + rd.lo;
+    return out;
+}
+
 // Newton on ‖μi yi − μj yj‖² = ‖xi − xj‖² for the caller's f32 bearings y and model points x, every residual
 // evaluated in double-f32 (lanes = the pairs 01, 02, 12), the Jacobian in f32. This is what takes the f32 path
 // from ~1e-3 to the accuracy the f32 input itself allows on ill-conditioned triplets: the f32 Newton above stalls
@@ -382,20 +407,10 @@ fn p3p_polish(y0: vec3<f32>, y1: vec3<f32>, y2: vec3<f32>, x0: vec3<f32>, x1: ve
     let ya = mat3x3<f32>(vec3<f32>(y0.x, y0.x, y1.x), vec3<f32>(y0.y, y0.y, y1.y), vec3<f32>(y0.z, y0.z, y1.z));
     let yb = mat3x3<f32>(vec3<f32>(y1.x, y2.x, y2.x), vec3<f32>(y1.y, y2.y, y2.y), vec3<f32>(y1.z, y2.z, y2.z));
     var mu = P3pDf3(mu0, z);
-    var res = 3.0e38;
     for (var it = 0; it < P3P_POLISH_STEPS; it++) {
-        let ma = P3pDf3(mu.hi.xxy, mu.lo.xxy);
-        let mb = P3pDf3(mu.hi.yzz, mu.lo.yzz);
-        var vh: mat3x3<f32>;
-        var sq = P3pDf3(z, z);
-        for (var c = 0; c < 3; c++) {
-            let v = p3p_df_sub(p3p_df_mul(ma, P3pDf3(ya[c], z)), p3p_df_mul(mb, P3pDf3(yb[c], z)));
-            vh[c] = v.hi;
-            sq = p3p_df_add(sq, p3p_df_mul(v, v));
-        }
-        let rd = p3p_df_sub(sq, a);
-        let r = rd.hi + rd.lo;
-        res = abs(r.x) + abs(r.y) + abs(r.z);
+        let pr = p3p_polish_residual(mu, ya, yb, a);
+        let r = pr.r;
+        let vh = pr.v;
         // Rows of J: pair k's V_k = (vh[0][k], vh[1][k], vh[2][k]); ∂r_ij/∂μi = 2 V·yi, ∂r_ij/∂μj = −2 V·yj.
         let v01 = vec3<f32>(vh[0].x, vh[1].x, vh[2].x);
         let v02 = vec3<f32>(vh[0].y, vh[1].y, vh[2].y);
@@ -415,16 +430,7 @@ fn p3p_polish(y0: vec3<f32>, y1: vec3<f32>, y2: vec3<f32>, x0: vec3<f32>, x1: ve
         }
         mu = p3p_df_add(mu, P3pDf3(step, z));
     }
-    // Residual after the last step.
-    let ma = P3pDf3(mu.hi.xxy, mu.lo.xxy);
-    let mb = P3pDf3(mu.hi.yzz, mu.lo.yzz);
-    var sq = P3pDf3(z, z);
-    for (var c = 0; c < 3; c++) {
-        let v = p3p_df_sub(p3p_df_mul(ma, P3pDf3(ya[c], z)), p3p_df_mul(mb, P3pDf3(yb[c], z)));
-        sq = p3p_df_add(sq, p3p_df_mul(v, v));
-    }
-    let rd = p3p_df_sub(sq, a);
-    let r = rd.hi + rd.lo;
+    let r = p3p_polish_residual(mu, ya, yb, a).r;
     let res_end = abs(r.x) + abs(r.y) + abs(r.z);
     if !(res_end <= P3P_MAX_RESIDUAL * asum) || !(min(mu.hi.x, min(mu.hi.y, mu.hi.z)) > 0.0) {
         return out;
