@@ -109,6 +109,22 @@ fn errors(e: &Engine) -> Vec<(f64, f64, f64, f64)> {
         .collect()
 }
 
+/// Image 1 of scene 1 of the test set with its first GT instance as a detection (box = visible box, score 1,
+/// with the GT pose), the scene's K and the image.
+fn first_gt_detection() -> (Detection, Intrinsics, image::RgbImage) {
+    let ds = BopDataset::open(dataset(), "test").expect("ds");
+    let scene = ds.scene(1).expect("scene");
+    let (gt, info) = scene.gt_and_info().expect("gt");
+    let g = &gt[&1][0];
+    let det = Detection {
+        obj_id: g.obj_id,
+        bbox_xywh_px: info[&1][0].bbox_visib.map(|x| x as f64),
+        score: 1.0,
+        gt_pose: Some(g.pose),
+    };
+    (det, scene.camera(1).expect("cam").k, scene.read_rgb(1).expect("rgb"))
+}
+
 #[test]
 fn main_job_recovers_the_gt_at_low_noise_and_sigma_grows_with_noise() {
     let low = errors(&engine(3, 0.05, 0.0, 5));
@@ -159,18 +175,7 @@ fn runner_writes_member_and_ensemble_csvs_and_resumes() {
 
 #[test]
 fn same_seed_same_poses_and_bad_detections_get_reasons() {
-    let ds = BopDataset::open(dataset(), "test").expect("ds");
-    let scene = ds.scene(1).expect("scene");
-    let (gt, info) = scene.gt_and_info().expect("gt");
-    let k = scene.camera(1).expect("cam").k;
-    let rgb = scene.read_rgb(1).expect("rgb");
-    let g = &gt[&1][0];
-    let good = Detection {
-        obj_id: g.obj_id,
-        bbox_xywh_px: info[&1][0].bbox_visib.map(|x| x as f64),
-        score: 1.0,
-        gt_pose: Some(g.pose),
-    };
+    let (good, k, rgb) = first_gt_detection();
     let dets = [
         good,
         Detection { obj_id: 99, ..good },
@@ -201,19 +206,10 @@ fn same_seed_same_poses_and_bad_detections_get_reasons() {
 
 #[test]
 fn debug_view_of_one_detection_has_every_panel() {
-    let ds = BopDataset::open(dataset(), "test").expect("ds");
-    let scene = ds.scene(1).expect("scene");
-    let (gt, info) = scene.gt_and_info().expect("gt");
-    let g = &gt[&1][0];
-    let det = Detection {
-        obj_id: g.obj_id,
-        bbox_xywh_px: info[&1][0].bbox_visib.map(|x| x as f64),
-        score: 1.0,
-        gt_pose: Some(g.pose),
-    };
+    let (det, k, rgb) = first_gt_detection();
     let mut e = engine(2, 0.1, 0.0, 4);
     e.config.keep_debug = true;
-    let r = e.estimate(&scene.read_rgb(1).expect("rgb"), &scene.camera(1).expect("cam").k, &[det], None).expect("run");
+    let r = e.estimate(&rgb, &k, &[det], None).expect("run");
     let d = &r.detections[0];
     let view = posemble::debug::detection_view(&e, "test".into(), d, Vec::new(), "no curves").expect("view");
     let captions: Vec<&str> = view.panels.iter().map(|(c, _)| c.as_str()).collect();
@@ -262,21 +258,13 @@ fn peak_kernel_matches_its_cpu_twin() {
 fn engine_runs_real_networks_end_to_end() {
     // Freshly initialised (untrained) members: the poses mean nothing, but every stage runs on network outputs,
     // keys come from the SIREN key nets (cached on the device) and the same seed gives the same poses.
-    let ds = BopDataset::open(dataset(), "test").expect("ds");
-    let scene = ds.scene(1).expect("scene");
-    let (gt, info) = scene.gt_and_info().expect("gt");
-    let g = &gt[&1][0];
-    let det = Detection {
-        obj_id: g.obj_id,
-        bbox_xywh_px: info[&1][0].bbox_visib.map(|x| x as f64),
-        score: 1.0,
-        gt_pose: None,
-    };
-    let models = ModelSet::load_ids(dataset().join("models"), &[g.obj_id]).expect("models");
+    let (det, k, rgb) = first_gt_detection();
+    let det = Detection { gt_pose: None, ..det };
+    let models = ModelSet::load_ids(dataset().join("models"), &[det.obj_id]).expect("models");
     let weights: Vec<_> =
         (0..2).map(|m| posemble::nets::init::init_member(common::seed("engine_nets"), m, 1)).collect();
     let ensemble = posemble::nets::Ensemble::new(ctx(), &weights).expect("ensemble");
-    let source = MemberSource::Networks { ensemble, object_index: [(g.obj_id, 0)].into(), rotation_ensemble: false };
+    let source = MemberSource::Networks { ensemble, object_index: [(det.obj_id, 0)].into(), rotation_ensemble: false };
     let mut cfg = small_config(1);
     cfg.crop.res_px = 32;
     cfg.surface_samples = 500;
@@ -284,7 +272,6 @@ fn engine_runs_real_networks_end_to_end() {
     cfg.estimator.refine = false;
     let e = Engine::new(ctx(), &models, source, cfg).expect("engine");
     assert_eq!(e.source().label(), "networks");
-    let (rgb, k) = (scene.read_rgb(1).expect("rgb"), scene.camera(1).expect("cam").k);
     let a = e.estimate(&rgb, &k, &[det], None).expect("a");
     let b = e.estimate(&rgb, &k, &[det], None).expect("b");
     let d = &a.detections[0];
