@@ -52,12 +52,14 @@ const MIN_SIN2_COLLINEAR: f64 = 1e-14;
 const RATIO_TOL: f64 = 0.1;
 /// Most negative line ∩ conic discriminant, relative to its terms, still read as a tangent point.
 const DISC_TOL: f64 = 0.1;
-/// Newton steps on the distance equations.
+/// Most Newton steps on the distance equations (they stop at NEWTON_STOP; near a double root Newton converges only
+/// linearly, which is what the headroom is for).
 const NEWTON_STEPS: usize = 40;
 /// Relative residual Σ|r| / Σa below which Newton stops, and the one a solution must reach (f32: 1e-7, 1e-4).
 const NEWTON_STOP: f64 = 1e-15;
 const MAX_RESIDUAL: f64 = 1e-8;
-/// Two solutions whose depths agree within this (relative) are one.
+/// Two solutions whose depths agree within this (relative) are one: tight, so the two solutions of a near-double
+/// root stay two (the f32 kernel uses 1e-4, what its unpolished depths are good to).
 const SAME_DEPTH: f64 = 1e-8;
 /// Eigenframe re-solves of γ (each of two safeguarded Newton steps).
 const FRAME_PASSES: usize = 4;
