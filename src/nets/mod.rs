@@ -471,13 +471,13 @@ impl Ensemble {
         ctx.checked("rotation-ensemble forward", || -> Result<()> {
             let mut enc =
                 ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("rotation forward") });
-            rotate::record_rotate_inputs(ctx, &mut enc, &staged.buffer, &rotated.buffer, 3, res, b)?;
+            rotate::record_rotate_inputs(ctx, &mut enc, &staged.buffer, &rotated.buffer, 3, res, b, &ctx.work_limits)?;
             let ob = (per_out * 4) as u64;
             for (m, out) in outputs.iter().enumerate() {
                 self.record_member(ctx, &mut enc, m, ws, &rotated, &objects, chunk, &mut |enc, start, n| {
                     enc.copy_buffer_to_buffer(&ws.out.buffer, 0, &four.buffer, start as u64 * ob, n as u64 * ob);
                 })?;
-                rotate::record_rotation_average(ctx, &mut enc, &four.buffer, &mean.buffer, res, b)?;
+                rotate::record_rotation_average(ctx, &mut enc, &four.buffer, &mean.buffer, res, b, &ctx.work_limits)?;
                 for (s, &i) in order.iter().enumerate() {
                     enc.copy_buffer_to_buffer(&mean.buffer, s as u64 * ob, &out.buffer, i as u64 * ob, ob);
                 }

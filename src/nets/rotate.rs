@@ -91,22 +91,10 @@ fn record(
 }
 
 /// Records the rotation of `n_crops` CHW crops (`channels` × `n` × `n` each) in `x` into `4·n_crops` crops in `y`
-/// (crop b's rotation k by k·90° as SurfEmb's `rotate_batch` makes it, at index 4b + k).
-pub fn record_rotate_inputs(
-    ctx: &GpuContext,
-    enc: &mut wgpu::CommandEncoder,
-    x: &wgpu::Buffer,
-    y: &wgpu::Buffer,
-    channels: usize,
-    n: usize,
-    n_crops: usize,
-) -> Result<()> {
-    record_rotate_inputs_with_limits(ctx, enc, x, y, channels, n, n_crops, &ctx.work_limits)
-}
-
-/// As [`record_rotate_inputs`], split by `limits` (lower than the device's in tests of the split path).
+/// (crop b's rotation k by k·90° as SurfEmb's `rotate_batch` makes it, at index 4b + k), split by `limits`
+/// (`ctx.work_limits`, or lower ones in tests of the split path).
 #[allow(clippy::too_many_arguments)]
-pub fn record_rotate_inputs_with_limits(
+pub fn record_rotate_inputs(
     ctx: &GpuContext,
     enc: &mut wgpu::CommandEncoder,
     x: &wgpu::Buffer,
@@ -123,20 +111,8 @@ pub fn record_rotate_inputs_with_limits(
 }
 
 /// Records the average of `4·n_crops` head outputs in `x` (13·n² each: mask plane, then n²×12 queries), each
-/// rotated back (`rotate_batch_back`), into `n_crops` head outputs in `y`.
+/// rotated back (`rotate_batch_back`), into `n_crops` head outputs in `y`, split by `limits`.
 pub fn record_rotation_average(
-    ctx: &GpuContext,
-    enc: &mut wgpu::CommandEncoder,
-    x: &wgpu::Buffer,
-    y: &wgpu::Buffer,
-    n: usize,
-    n_crops: usize,
-) -> Result<()> {
-    record_rotation_average_with_limits(ctx, enc, x, y, n, n_crops, &ctx.work_limits)
-}
-
-/// As [`record_rotation_average`], split by `limits`.
-pub fn record_rotation_average_with_limits(
     ctx: &GpuContext,
     enc: &mut wgpu::CommandEncoder,
     x: &wgpu::Buffer,

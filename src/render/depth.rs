@@ -7,7 +7,7 @@
 //! [`Renderer::render`] with the pose as its only item, so the depth is the same (the tests demand bit equality).
 //! Dispatches `fs_depth` of shaders/render/mesh.wgsl.
 
-use super::mesh::{CameraUniform, ObjectUniform};
+use super::mesh::{clip_planes_mm, pose_rows, CameraUniform, ObjectUniform};
 use super::{GpuMesh, Renderer};
 use crate::gpu::GpuContext;
 use crate::{Error, Intrinsics, Pose, Result};
@@ -63,13 +63,6 @@ pub fn depth_poses_per_submission(limits: &wgpu::Limits, width: u32, height: u32
     let by_budget = (DEPTH_BATCH_BYTES_BUDGET / layer_bytes).max(1);
     let by_layers = limits.max_texture_array_layers as u64;
     by_buffer.min(by_budget).min(by_layers).min(cap as u64) as usize
-}
-
-/// The near/far planes [`Renderer::render`] picks for this one item (same f64 arithmetic, so the same f32s).
-fn near_far_mm(c_z_mm: f64, radius_mm: f64) -> (f32, f32) {
-    let near = ((c_z_mm - radius_mm) * 0.99).max(1.0);
-    let far = (c_z_mm + radius_mm) * 1.01 + 1.0;
-    (near as f32, far as f32)
 }
 
 impl Renderer {
@@ -163,7 +156,8 @@ fn render_chunk(
     let mut cameras = vec![0u8; stride * poses.len()];
     let mut objects = Vec::with_capacity(poses.len());
     for (i, pose) in poses.iter().enumerate() {
-        let (near, far) = near_far_mm(pose.transform_vec(&mesh.center_mm).z, mesh.radius_mm);
+        let c_z = pose.transform_vec(&mesh.center_mm).z;
+        let (near, far) = clip_planes_mm(c_z - mesh.radius_mm, c_z + mesh.radius_mm);
         let cam = CameraUniform {
             k: [k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32],
             skew_w_h_near: [k.skew as f32, width as f32, height as f32, near],
@@ -172,9 +166,7 @@ fn render_chunk(
         };
         cameras[i * stride..i * stride + std::mem::size_of::<CameraUniform>()]
             .copy_from_slice(bytemuck::bytes_of(&cam));
-        let (r, t) = (&pose.r, &pose.t_mm);
-        let row = |i: usize| [r[(i, 0)] as f32, r[(i, 1)] as f32, r[(i, 2)] as f32, t[i] as f32];
-        objects.push(ObjectUniform { rt: [row(0), row(1), row(2)], albedo: [1.0; 4], id: [1, 0, 0, 0] });
+        objects.push(ObjectUniform { rt: pose_rows(pose), albedo: [1.0; 4], id: [1, 0, 0, 0] });
     }
     let device = &ctx.device;
     let padded = padded_row_bytes(width);

@@ -120,6 +120,19 @@ pub(super) struct ObjectUniform {
     pub(super) id: [u32; 4],
 }
 
+/// Near and far planes (mm) around geometry spanning camera depths `nearest_mm..farthest_mm`: a little outside
+/// it, never in front of z = 1 mm (closer geometry is clipped). Shared by the full render and the depth batch, so
+/// their depths are bit-identical.
+pub(super) fn clip_planes_mm(nearest_mm: f64, farthest_mm: f64) -> (f32, f32) {
+    ((nearest_mm * 0.99).max(1.0) as f32, (farthest_mm * 1.01 + 1.0) as f32)
+}
+
+/// Rows of [R | t] as the shader's object uniform holds them.
+pub(super) fn pose_rows(pose: &Pose) -> [[f32; 4]; 3] {
+    let (r, t) = (&pose.r, &pose.t_mm);
+    std::array::from_fn(|i| [r[(i, 0)] as f32, r[(i, 1)] as f32, r[(i, 2)] as f32, t[i] as f32])
+}
+
 const FORMATS: [wgpu::TextureFormat; 4] = [
     wgpu::TextureFormat::R32Float,
     wgpu::TextureFormat::Rgba32Float,
@@ -289,27 +302,21 @@ impl Renderer {
             near = near.min(c.z - it.mesh.radius_mm);
             far = far.max(c.z + it.mesh.radius_mm);
         }
-        // Geometry in front of z = 1 mm is clipped; keep the planes a little outside the objects.
-        let near = (near * 0.99).max(1.0);
-        let far = far * 1.01 + 1.0;
+        let (near, far) = clip_planes_mm(near, far);
         let l = opts.light_dir_cam;
         let ln = (l[0] * l[0] + l[1] * l[1] + l[2] * l[2]).sqrt().max(1e-12);
         let cam = CameraUniform {
             k: [k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32],
-            skew_w_h_near: [k.skew as f32, width as f32, height as f32, near as f32],
-            far_ambient: [far as f32, opts.ambient, 0.0, 0.0],
+            skew_w_h_near: [k.skew as f32, width as f32, height as f32, near],
+            far_ambient: [far, opts.ambient, 0.0, 0.0],
             light: [l[0] / ln, l[1] / ln, l[2] / ln, 0.0],
         };
         let objects: Vec<ObjectUniform> = items
             .iter()
-            .map(|it| {
-                let (r, t) = (&it.pose.r, &it.pose.t_mm);
-                let row = |i: usize| [r[(i, 0)] as f32, r[(i, 1)] as f32, r[(i, 2)] as f32, t[i] as f32];
-                ObjectUniform {
-                    rt: [row(0), row(1), row(2)],
-                    albedo: [it.albedo[0], it.albedo[1], it.albedo[2], if it.mesh.has_colors { 1.0 } else { 0.0 }],
-                    id: [it.instance_id, 0, 0, 0],
-                }
+            .map(|it| ObjectUniform {
+                rt: pose_rows(&it.pose),
+                albedo: [it.albedo[0], it.albedo[1], it.albedo[2], if it.mesh.has_colors { 1.0 } else { 0.0 }],
+                id: [it.instance_id, 0, 0, 0],
             })
             .collect();
         let device = &ctx.device;

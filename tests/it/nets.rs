@@ -407,11 +407,9 @@ fn run_rotate(inputs: bool, x: &[f32], n: usize, n_crops: usize, max_binding_byt
     let yb = GpuBuffer::filled(ctx, "y", out_len, f32::NAN).expect("y");
     let mut enc = ctx.device.create_command_encoder(&Default::default());
     if inputs {
-        rotate::record_rotate_inputs_with_limits(ctx, &mut enc, &xb.buffer, &yb.buffer, 3, n, n_crops, &limits)
-            .expect("record");
+        rotate::record_rotate_inputs(ctx, &mut enc, &xb.buffer, &yb.buffer, 3, n, n_crops, &limits).expect("record");
     } else {
-        rotate::record_rotation_average_with_limits(ctx, &mut enc, &xb.buffer, &yb.buffer, n, n_crops, &limits)
-            .expect("record");
+        rotate::record_rotation_average(ctx, &mut enc, &xb.buffer, &yb.buffer, n, n_crops, &limits).expect("record");
     }
     ctx.queue.submit([enc.finish()]);
     yb.read(ctx).expect("read")
