@@ -375,7 +375,7 @@ pub fn estimate_with_depth(
     if cfg.refine {
         let t = Instant::now();
         // Set-up per item; items whose set-up fails get a note and stay out of the BFGS batch.
-        let mut ready: Vec<(usize, usize, RefineSurface, Vec<f32>)> = Vec::new();
+        let mut ready: Vec<(usize, usize, Pose, RefineSurface, Vec<f32>)> = Vec::new();
         for (di, det) in detections.iter().enumerate() {
             for (slot, est) in out[di].iter_mut().enumerate() {
                 let Some(pose) = est.pose else {
@@ -396,21 +396,21 @@ pub fn estimate_with_depth(
                     mi,
                     det.detection_id,
                 ) {
-                    Ok((surface, logz)) => ready.push((di, slot, surface, logz)),
+                    Ok((surface, logz)) => ready.push((di, slot, pose, surface, logz)),
                     Err(e) => est.refine_note = Some(format!("refinement skipped: {e}")),
                 }
             }
         }
         let problems: Vec<RefineProblem> = ready
             .iter()
-            .map(|(di, slot, surface, logz)| {
+            .map(|(di, slot, pose, surface, logz)| {
                 let det = &detections[*di];
                 let net = &det.outputs[out[*di][*slot].member];
                 RefineProblem {
                     images: RefineImages { res_px: net.res_px, queries: net.queries, logz },
                     surface,
                     k: det.k_crop,
-                    pose: out[*di][*slot].pose.unwrap_or_else(Pose::identity),
+                    pose: *pose,
                 }
             })
             .collect();
@@ -419,12 +419,11 @@ pub fn estimate_with_depth(
         let results = refine_poses(ctx, &problems, cfg.refine_backend)
             .unwrap_or_else(|e| problems.iter().map(|_| Err(Error::gpu("refinement", e.to_string()))).collect());
         timings.refine_bfgs_s = tb.elapsed().as_secs_f64();
-        for ((di, slot, _, _), r) in ready.iter().zip(results) {
+        for ((di, slot, initial, _, _), r) in ready.iter().zip(results) {
             let est = &mut out[*di][*slot];
             match r {
                 Ok((p, rep)) => {
-                    let initial = est.pose.unwrap_or_else(Pose::identity);
-                    match local_step_problem(&initial, &p, object.diameter_mm) {
+                    match local_step_problem(initial, &p, object.diameter_mm) {
                         None => est.refined = Some(p),
                         Some(why) => est.refine_note = Some(format!("refinement rejected: {why}")),
                     }
@@ -438,17 +437,34 @@ pub fn estimate_with_depth(
     if cfg.depth_refine {
         let t = Instant::now();
         for (di, det) in detections.iter().enumerate() {
-            for est in out[di].iter_mut() {
-                let Some(d) = depth.get(di).and_then(|d| d.as_ref()) else {
+            let Some(d) = depth.get(di).and_then(|d| d.as_ref()) else {
+                for est in out[di].iter_mut() {
                     est.depth_note = Some("no depth for this detection".into());
-                    continue;
-                };
-                let Some(base) = est.refined.or(est.pose) else {
-                    est.depth_note = Some("no pose to refine".into());
-                    continue;
-                };
-                match refine_depth_rendered(ctx, renderer, object.mesh, &det.outputs[est.member], &det.k_crop, &base, d)
-                {
+                }
+                continue;
+            };
+            // Every member of the detection shares its crop: one depth batch renders all their poses.
+            let mut slots = Vec::new();
+            for (slot, est) in out[di].iter_mut().enumerate() {
+                match est.refined.or(est.pose) {
+                    Some(base) => slots.push((slot, base)),
+                    None => est.depth_note = Some("no pose to refine".into()),
+                }
+            }
+            let bases: Vec<Pose> = slots.iter().map(|(_, b)| *b).collect();
+            let res = det.outputs.first().map_or(0, |o| o.res_px) as u32;
+            let rendered = if bases.is_empty() {
+                Ok(Vec::new())
+            } else {
+                renderer.render_depth_batch(ctx, object.mesh, &bases, &det.k_crop, res, res)
+            };
+            for (j, (slot, base)) in slots.iter().enumerate() {
+                let est = &mut out[di][*slot];
+                let r = rendered
+                    .as_ref()
+                    .map_err(|e| Error::gpu("depth render", e.to_string()))
+                    .and_then(|r| refine_depth_from_render(&det.outputs[est.member], &det.k_crop, base, d, &r[j]));
+                match r {
                     Ok(Some(p)) => est.depth_refined = Some(p),
                     Ok(None) => est.depth_note = Some("no pixel with weight (pose kept, counted as failed)".into()),
                     Err(e) => est.depth_note = Some(format!("depth refinement skipped: {e}")),
@@ -487,7 +503,6 @@ pub fn local_step_problem(initial: &Pose, refined: &Pose, diameter_mm: f64) -> O
     }
 }
 
-/// Refinement of one item: render the visible surface, build the log-partition image on the GPU, run BFGS.
 /// Depth refinement (§4.11) of `pose` for one member's output: renders the pose's depth in the crop and shifts t
 /// along the centroid ray by the median depth difference over the most confident pixels (w = ‖q‖·σ(mask logit)
 /// · rendered · valid). None when no pixel has weight.
@@ -500,15 +515,24 @@ pub fn refine_depth_rendered(
     pose: &Pose,
     depth: &DepthCrop,
 ) -> Result<Option<Pose>> {
+    let res = net.res_px as u32;
+    let rendered = renderer.render_depth_batch(ctx, mesh, std::slice::from_ref(pose), k_crop, res, res)?;
+    refine_depth_from_render(net, k_crop, pose, depth, &rendered[0])
+}
+
+/// [`refine_depth_rendered`] given the pose's rendered camera depth in the crop (mm, 0 = background).
+fn refine_depth_from_render(
+    net: &NetOutput,
+    k_crop: &Intrinsics,
+    pose: &Pose,
+    depth: &DepthCrop,
+    rendered_mm: &[f32],
+) -> Result<Option<Pose>> {
     let res = net.res_px;
     let n = res * res;
     if net.queries.len() != n * EMB_DIM || net.mask_logits.len() != n {
         return Err(Error::shape("depth refinement net output", &[res, res], &[net.mask_logits.len()]));
     }
-    let item = RenderItem { mesh, pose: *pose, instance_id: 1, albedo: [0.5; 3] };
-    let render = renderer.render(ctx, &[item], k_crop, res as u32, res as u32, &RenderOptions::default())?;
-    let rendered: Vec<f32> =
-        render.depth_mm.iter().zip(&render.instance).map(|(&z, &i)| if i == 1 { z } else { 0.0 }).collect();
     let weights: Vec<f32> = (0..n)
         .map(|p| {
             let q = &net.queries[p * EMB_DIM..(p + 1) * EMB_DIM];
@@ -516,7 +540,7 @@ pub fn refine_depth_rendered(
             norm / (1.0 + (-net.mask_logits[p]).exp())
         })
         .collect();
-    refine_depth(pose, k_crop, res, depth.sensor_mm, depth.valid, &rendered, &weights)
+    refine_depth(pose, k_crop, res, depth.sensor_mm, depth.valid, rendered_mm, &weights)
 }
 
 /// Refinement set-up of one item: render the visible surface at the initial pose, its keys, and the

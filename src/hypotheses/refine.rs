@@ -22,6 +22,7 @@ use crate::{Error, Intrinsics, Pose, Result};
 use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 
 /// Dense per-pixel images the objective samples.
+#[derive(Clone, Copy)]
 pub struct RefineImages<'a> {
     /// Side of the crop, px.
     pub res_px: usize,
@@ -330,12 +331,7 @@ fn setup<'a>(p: &'a RefineProblem<'a>) -> Result<(Objective<'a>, SVector<f64, 6>
     if !(finite(images.queries) && finite(images.logz) && finite(&surface.keys)) {
         return Err(Error::invalid("refinement inputs", "non-finite query, log Z or key value"));
     }
-    let obj = Objective {
-        images: RefineImages { res_px: images.res_px, queries: images.queries, logz: images.logz },
-        surface,
-        k: p.k,
-        r0: p.pose.r,
-    };
+    let obj = Objective { images: p.images, surface, k: p.k, r0: p.pose.r };
     // Units of ~1 px of image motion: t in z/fx mm, ω in 1/(object radius in px) rad.
     let z = p.pose.t_mm.z.max(1.0);
     let radius = surface.points_mm.iter().map(|x| x.norm()).fold(0.0, f64::max).max(1.0);
@@ -349,19 +345,6 @@ fn setup<'a>(p: &'a RefineProblem<'a>) -> Result<(Objective<'a>, SVector<f64, 6>
 fn pose_of(theta: &SVector<f64, 6>, r0: &Matrix3<f64>) -> Pose {
     let r = matrix_from_rotvec(&Vector3::new(theta[0], theta[1], theta[2])) * r0;
     Pose::new(r, Vector3::new(theta[3], theta[4], theta[5]))
-}
-
-/// Refines `pose` by minimising [`Objective`] in f64 on the host. Errors when the surface is empty.
-pub fn refine_pose(
-    images: RefineImages,
-    surface: &RefineSurface,
-    k: &Intrinsics,
-    pose: &Pose,
-) -> Result<(Pose, BfgsReport)> {
-    let problem = RefineProblem { images, surface, k: *k, pose: *pose };
-    let (obj, scale, theta0) = setup(&problem)?;
-    let (x, rep) = bfgs(|th| obj.eval(th), theta0, scale, BfgsSettings::default());
-    Ok((pose_of(&x, &pose.r), rep))
 }
 
 /// Refines every problem; per-problem input errors come back in their slot. `Cpu`: one f64 BFGS after another.

@@ -156,22 +156,8 @@ fn rotated_cube_and_occlusion_match_the_ray_caster() {
 fn real_bop_model_matches_the_ray_caster() {
     let mesh = posemble::io::ply::read_ply(common::asset("models/lmo/obj_000005.ply")).expect("ply");
     let gm = GpuMesh::new(ctx(), &mesh, "lmo obj 5").expect("upload");
-    // GT pose of obj 5 in LM-O scene 2 image 3 (tests/data/lmo/test/000002/scene_gt.json); K at half of 640×480.
-    let pose = Pose::from_bop(
-        &[
-            0.94893088,
-            0.30725587,
-            -0.07208124,
-            0.24200515,
-            -0.85502122,
-            -0.45872652,
-            -0.20257109,
-            0.41784038,
-            -0.88568011,
-        ],
-        &[134.36598053, 45.77287271, 964.78389285],
-    )
-    .expect("GT pose");
+    // K at half of 640×480.
+    let pose = lmo_obj5_gt_pose();
     let k =
         Intrinsics::new(572.4114 / 2.0, 573.57043 / 2.0, (325.2611 + 0.5) / 2.0 - 0.5, (242.04899 + 0.5) / 2.0 - 0.5)
             .expect("K");
