@@ -13,7 +13,7 @@ pub fn logz_gpu(ctx: &GpuContext, batch: &GpuBatch) -> Result<()> {
     let kernel = ctx.pipelines.kernel(
         &ctx.device,
         "correspondence/logz",
-        &crate::gpu::shaders::resolve(crate::gpu::shaders::CORRESPONDENCE_LOGZ),
+        crate::gpu::shaders::CORRESPONDENCE_LOGZ,
         "main",
         &[
             Binding::StorageRead,

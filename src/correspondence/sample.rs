@@ -15,9 +15,9 @@ fn bindings() -> [Binding; 7] {
 
 /// Writes `batch.cdf` and `batch.draws` (needs `batch.logz`).
 pub fn sample_gpu(ctx: &GpuContext, batch: &GpuBatch) -> Result<()> {
-    let src = crate::gpu::shaders::resolve(crate::gpu::shaders::CORRESPONDENCE_SAMPLE);
-    let cdf_k = ctx.pipelines.kernel(&ctx.device, "correspondence/sample cell_cdf", &src, "cell_cdf", &bindings());
-    let draw_k = ctx.pipelines.kernel(&ctx.device, "correspondence/sample draw", &src, "draw", &bindings());
+    let src = crate::gpu::shaders::CORRESPONDENCE_SAMPLE;
+    let cdf_k = ctx.pipelines.kernel(&ctx.device, "correspondence/sample cell_cdf", src, "cell_cdf", &bindings());
+    let draw_k = ctx.pipelines.kernel(&ctx.device, "correspondence/sample draw", src, "draw", &bindings());
     let b = &batch;
     let bufs = [&b.items.buffer, &b.cells.buffer, &b.keys.buffer, &b.logz.buffer, &b.cdf.buffer, &b.draws.buffer];
     let lim = ctx.work_limits.max_workgroups_per_dim;
@@ -38,11 +38,11 @@ pub fn sample_gpu(ctx: &GpuContext, batch: &GpuBatch) -> Result<()> {
 /// draw. Tests hold them against `CounterRng::u32_at` and `next_f32`.
 pub fn rng_check_gpu(ctx: &GpuContext, key: [u32; 4], first: u32, n: usize) -> Result<(Vec<u32>, Vec<f32>)> {
     use crate::gpu::GpuBuffer;
-    let src = crate::gpu::shaders::resolve(crate::gpu::shaders::COMMON_RNG_CHECK);
+    let src = crate::gpu::shaders::COMMON_RNG_CHECK;
     let k = ctx.pipelines.kernel(
         &ctx.device,
         "common/rng_check",
-        &src,
+        src,
         "main",
         &[Binding::StorageReadWrite, Binding::StorageReadWrite, Binding::Uniform],
     );

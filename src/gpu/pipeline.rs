@@ -29,7 +29,9 @@ pub enum Binding {
 }
 
 impl PipelineCache {
-    /// The kernel `name`, compiling `source`'s `entry` with an explicit layout the first time.
+    /// The kernel `name`, compiling `source`'s `entry` with an explicit layout the first time. `source` is a
+    /// kernel file as embedded (its `// requires:` files are prepended here, on a miss only, by
+    /// [`crate::gpu::shaders::resolve`]).
     pub fn kernel(
         &self,
         device: &wgpu::Device,
@@ -69,7 +71,7 @@ impl PipelineCache {
         });
         let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
             label: Some(name),
-            source: wgpu::ShaderSource::Wgsl(source.into()),
+            source: wgpu::ShaderSource::Wgsl(crate::gpu::shaders::resolve(source).into()),
         });
         let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
             label: Some(name),

@@ -29,11 +29,11 @@ pub fn generate_gpu(ctx: &GpuContext, batch: &GpuBatch) -> Result<()> {
         return Ok(());
     }
     use Binding::*;
-    let src = crate::gpu::shaders::resolve(crate::gpu::shaders::HYPOTHESES_GENERATE);
+    let src = crate::gpu::shaders::HYPOTHESES_GENERATE;
     let k = ctx.pipelines.kernel(
         &ctx.device,
         "hypotheses/generate",
-        &src,
+        src,
         "main",
         &[StorageRead, StorageRead, StorageRead, StorageRead, StorageReadWrite, Uniform],
     );

@@ -460,16 +460,12 @@ pub fn solve_gpu(ctx: &GpuContext, problems: &[GpuProblem]) -> Result<Vec<Vec<Po
 /// As [`solve_gpu`], returning the raw slots (4 per problem, unwritten slots poisoned with NaN) and counts
 /// (poisoned with u32::MAX before the dispatch, so an unwritten problem is visible).
 pub fn solve_gpu_raw(ctx: &GpuContext, problems: &[GpuProblem]) -> Result<(Vec<GpuSolution>, Vec<u32>)> {
-    solve_gpu_raw_with(
-        ctx,
-        "hypotheses/p3p_solve",
-        &crate::gpu::shaders::resolve(crate::gpu::shaders::P3P_SOLVE),
-        problems,
-    )
+    solve_gpu_raw_with(ctx, "hypotheses/p3p_solve", crate::gpu::shaders::P3P_SOLVE, problems)
 }
 
-/// [`solve_gpu_raw`] with the kernel compiled from `source` under the cache name `kernel_name` (same bindings as
-/// shaders/hypotheses/p3p_solve.wgsl): lets diagnostics run a modified solver without rebuilding the crate.
+/// [`solve_gpu_raw`] with the kernel compiled from `source` (resolved like any kernel file) under the cache name
+/// `kernel_name` (same bindings as shaders/hypotheses/p3p_solve.wgsl): lets diagnostics run a modified solver
+/// without rebuilding the crate.
 #[doc(hidden)]
 pub fn solve_gpu_raw_with(
     ctx: &GpuContext,

@@ -164,7 +164,7 @@ impl GpuObjectives {
         let evals = GpuBuffer::from_slice(ctx, "refine evals", &evs)?;
         let partials = GpuBuffer::filled(ctx, "refine partials", n * self.n_chunks * 2, [f32::NAN; 4])?;
         let result = GpuBuffer::filled(ctx, "refine result", n * 2, [f32::NAN; 4])?;
-        let src = crate::gpu::shaders::resolve(crate::gpu::shaders::HYPOTHESES_REFINE);
+        let src = crate::gpu::shaders::HYPOTHESES_REFINE;
         use Binding::*;
         let layout = [
             StorageRead,
@@ -186,7 +186,7 @@ impl GpuObjectives {
             &result.buffer,
         ];
         let params = [n as u32, self.n_chunks as u32, 0, 0];
-        let k = ctx.pipelines.kernel(&ctx.device, "hypotheses/refine partial", &src, "partial", &layout);
+        let k = ctx.pipelines.kernel(&ctx.device, "hypotheses/refine partial", src, "partial", &layout);
         dispatch(
             ctx,
             &k,
@@ -195,7 +195,7 @@ impl GpuObjectives {
             bytemuck::cast_slice(&params),
             (self.n_chunks as u32, n as u32),
         )?;
-        let k = ctx.pipelines.kernel(&ctx.device, "hypotheses/refine finish", &src, "finish", &layout);
+        let k = ctx.pipelines.kernel(&ctx.device, "hypotheses/refine finish", src, "finish", &layout);
         dispatch(ctx, &k, "refine objective finish", &bufs, bytemuck::cast_slice(&params), (n as u32, 1))?;
         let out = result.read(ctx)?;
         (0..n)

@@ -32,7 +32,7 @@ pub fn score_gpu(ctx: &GpuContext, batch: &GpuBatch) -> Result<()> {
     let k = ctx.pipelines.kernel(
         &ctx.device,
         "hypotheses/score",
-        &crate::gpu::shaders::resolve(crate::gpu::shaders::HYPOTHESES_SCORE),
+        crate::gpu::shaders::HYPOTHESES_SCORE,
         "main",
         &[StorageRead, StorageRead, StorageRead, StorageRead, StorageRead, StorageRead, StorageReadWrite, Uniform],
     );

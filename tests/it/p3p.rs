@@ -164,9 +164,8 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
             }
         })
         .collect();
-    let src = posemble::gpu::shaders::resolve(KERNEL);
     let (raw, counts) =
-        posemble::hypotheses::p3p::solve_gpu_raw_with(ctx(), "p3p compensated arithmetic test", &src, &probs)
+        posemble::hypotheses::p3p::solve_gpu_raw_with(ctx(), "p3p compensated arithmetic test", KERNEL, &probs)
             .expect("gpu");
     let mut worst = [0.0f64; 2];
     for i in 0..n {
@@ -417,7 +416,8 @@ fn gpu_failure_dump() {
     let (raw, counts) = match std::env::var("P3P_WGSL_DIR") {
         Ok(dir) => {
             let rd = |f: &str| std::fs::read_to_string(format!("{dir}/{f}")).expect("read wgsl");
-            let src = format!("{}\n{}", rd("p3p.wgsl"), rd("p3p_solve.wgsl"));
+            // The modified p3p.wgsl inlined: the kernel's `// requires:` line would pull in the embedded one.
+            let src = format!("{}\n{}", rd("p3p.wgsl"), rd("p3p_solve.wgsl").replace("// requires:", "// inlined:"));
             let name: &'static str = Box::leak(format!("p3p diag {dir}").into_boxed_str());
             posemble::hypotheses::p3p::solve_gpu_raw_with(ctx(), name, &src, &gpu_in).expect("gpu")
         }
