@@ -676,11 +676,9 @@ impl<'g> Engine<'g> {
                     .collect::<Result<_>>()?,
                 _ => Vec::new(),
             };
-            let depth_in: Vec<Option<hypotheses::DepthCrop>> = if depth_crops.is_empty() {
-                dets.iter().map(|_| None).collect()
-            } else {
-                depth_crops.iter().map(|(s, v)| Some(hypotheses::DepthCrop { sensor_mm: s, valid: v })).collect()
-            };
+            // Empty without depth: the estimator then runs no depth refinement.
+            let depth_in: Vec<Option<hypotheses::DepthCrop>> =
+                depth_crops.iter().map(|(s, v)| Some(hypotheses::DepthCrop { sensor_mm: s, valid: v })).collect();
             let est = hypotheses::estimate_with_depth(
                 self.ctx,
                 &self.renderer,
