@@ -124,7 +124,31 @@ pub struct BenchConfig {
     pub seed: u64,
 }
 
+/// Most member counts one bench run measures.
+pub const MAX_BENCH_MEMBER_COUNTS: usize = 16;
+
 impl BenchConfig {
+    /// Checks every size against the engine's bounds ([`crate::engine::limits`]): 1..=16 member counts, each
+    /// 1..=64; crop sides 1..=1024 px (the network's a multiple of 32); surface samples 4..=2¹⁸; hypotheses
+    /// 1..=65 535.
+    pub fn validate(&self) -> Result<()> {
+        use crate::engine::limits;
+        if self.members.is_empty() || self.members.len() > MAX_BENCH_MEMBER_COUNTS {
+            return Err(Error::invalid(
+                "bench members",
+                format!("{} member counts: need 1..={MAX_BENCH_MEMBER_COUNTS}", self.members.len()),
+            ));
+        }
+        for &n in &self.members {
+            limits::check_members("bench members", n)?;
+        }
+        let nets_res = u32::try_from(self.nets_res_px).unwrap_or(u32::MAX);
+        limits::check_res_px("bench network crop side (nets_res_px)", nets_res, true)?;
+        limits::check_res_px("bench crop side (res_px)", self.res_px, false)?;
+        limits::check_surface_samples("bench surface samples", self.surface_samples)?;
+        limits::check_hypotheses("bench hypotheses (n_hyp)", self.n_hyp)
+    }
+
     /// The full sizes: SurfEmb's (224 px crops, m = 50 000, 10 000 hypotheses), networks at 64 px.
     pub fn full() -> Self {
         BenchConfig {
@@ -262,9 +286,7 @@ pub fn run_bench(
     cfg: &BenchConfig,
     mut log: impl FnMut(&str),
 ) -> Result<BenchReport> {
-    if cfg.members.is_empty() || cfg.members.contains(&0) {
-        return Err(Error::invalid("bench members", "need member counts ≥ 1"));
-    }
+    cfg.validate()?;
     log("peaks");
     let peaks = measure_peaks(ctx, 1 << 16, 256)?;
     let renderer = Renderer::new(ctx)?;

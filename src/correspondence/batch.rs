@@ -6,6 +6,10 @@ use super::{Grid, EMB_DIM};
 use crate::gpu::{GpuBuffer, GpuContext};
 use crate::{Error, Result};
 
+/// Most hypotheses of one (member, detection) item the kernels take (65 535, WebGPU's guaranteed workgroups per
+/// dispatch dimension).
+pub const MAX_HYPOTHESES_PER_ITEM: usize = 65_535;
+
 /// How the 4th correspondence is used when P3P gives several poses.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub enum SelectMode {
@@ -72,8 +76,11 @@ impl BatchItem<'_> {
         if !(self.alpha.is_finite() && self.alpha > 0.0) {
             return Err(Error::invalid(what("alpha"), format!("{}", self.alpha)));
         }
-        if self.n_hyp > 65_535 {
-            return Err(Error::invalid(what("hypotheses"), format!("{} > 65 535 per item", self.n_hyp)));
+        if self.n_hyp > MAX_HYPOTHESES_PER_ITEM {
+            return Err(Error::invalid(
+                what("hypotheses"),
+                format!("{} > {MAX_HYPOTHESES_PER_ITEM} per item", self.n_hyp),
+            ));
         }
         if let Some(j) = self.keys.iter().position(|v| !v.is_finite()) {
             return Err(Error::invalid(what("keys"), format!("non-finite value at flat index {j}")));

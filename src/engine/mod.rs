@@ -8,6 +8,7 @@
 //! [`ensemble_stats`] per detection. Surface samples, their keys and the meshes are prepared once in
 //! [`Engine::new`], so streaming over a dataset reloads nothing.
 
+pub mod limits;
 pub mod runner;
 
 use crate::correspondence::simulated::{simulate_net_output, FourierKeys, SimulatedConfig};
@@ -56,6 +57,15 @@ impl Default for EngineConfig {
 }
 
 impl EngineConfig {
+    /// Checks every size against [`limits`]: crop side 1..=1024 px, surface samples 4..=2¹⁸, hypotheses
+    /// 1..=65 535, and the crop's pad factor.
+    pub fn validate(&self) -> Result<()> {
+        self.crop.validate()?;
+        limits::check_res_px("crop resolution (res_px)", self.crop.res_px, false)?;
+        limits::check_surface_samples("surface_samples", self.surface_samples)?;
+        limits::check_hypotheses("hypotheses (n_hyp)", self.estimator.n_hyp)
+    }
+
     /// A small, fast configuration (crop 96 px, m = 3 000, 600 hypotheses): what the demo and the tests use on
     /// a CPU Vulkan driver.
     pub fn quick() -> Self {
@@ -342,8 +352,10 @@ impl<'g> Engine<'g> {
         if source.is_empty() {
             return Err(Error::invalid("engine", "the ensemble has no members"));
         }
-        if config.surface_samples < 4 {
-            return Err(Error::invalid("surface_samples", format!("need ≥ 4, got {}", config.surface_samples)));
+        config.validate()?;
+        limits::check_members("ensemble members", source.len())?;
+        if let MemberSource::Networks { .. } = &source {
+            limits::check_res_px("crop resolution (res_px)", config.crop.res_px, true)?;
         }
         if let MemberSource::Simulated(s) = &source {
             if !(s.sigma >= 0.0 && s.sigma.is_finite()) {
@@ -369,6 +381,15 @@ impl<'g> Engine<'g> {
         let renderer = Renderer::new(ctx)?;
         let mut objects = BTreeMap::new();
         for model in &models.models {
+            // Hypothesis pruning, refinement steps and every threshold scale with the diameter.
+            let d = model.info.diameter_mm;
+            if !(d.is_finite() && d > 0.0) {
+                return Err(Error::parse(
+                    models.dir.join("models_info.json"),
+                    format!("{}.diameter", model.id),
+                    format!("{d} is not a length > 0 (obj_id {})", model.id),
+                ));
+            }
             let (points_mm, normals) =
                 model.mesh.sample_surface(config.surface_samples, config.seed ^ model.id as u64)?;
             let sphere = model.mesh.bounding_sphere()?;
@@ -422,6 +443,21 @@ impl<'g> Engine<'g> {
             return Err(Error::invalid("engine", "no object of the model set has weights (object_index)"));
         }
         Ok(Engine { ctx, renderer, source, objects, config })
+    }
+
+    /// Why the simulated source cannot render `obj_id` at its true pose `gt` (a pose the renderer refuses:
+    /// its model centre not in front of the camera), as a detection's reason.
+    fn simulated_pose_problem(&self, obj_id: u32, gt: &Pose) -> std::result::Result<(), String> {
+        let Some(o) = self.objects.get(&obj_id) else { return Ok(()) };
+        let z_mm = gt.transform_vec(&o.mesh.center_mm).z;
+        if z_mm > 0.0 {
+            Ok(())
+        } else {
+            Err(format!(
+                "the true pose puts the model's centre behind the camera (z = {z_mm:.1} mm): the simulated ensemble \
+                 cannot render it"
+            ))
+        }
     }
 
     /// The GPU context.
@@ -482,10 +518,9 @@ impl<'g> Engine<'g> {
         let (w, h) = image.dimensions();
         if let Some(d) = depth {
             if d.size_px() != (w, h) {
-                return Err(Error::shape(
+                return Err(Error::invalid(
                     "depth image",
-                    &[h as usize, w as usize],
-                    &[d.height_px as usize, d.width_px as usize],
+                    format!("{}×{} px, but the RGB image is {w}×{h} px: they must match", d.width_px, d.height_px),
                 ));
             }
         }
@@ -514,9 +549,15 @@ impl<'g> Engine<'g> {
                 results[i].reason = Some(format!("obj_id {} is not one of the engine's objects", d.obj_id));
                 continue;
             }
-            if matches!(self.source, MemberSource::Simulated(_)) && d.gt_pose.is_none() {
-                results[i].reason = Some("the simulated ensemble needs the detection's true pose".into());
-                continue;
+            if matches!(self.source, MemberSource::Simulated(_)) {
+                let Some(gt) = d.gt_pose else {
+                    results[i].reason = Some("the simulated ensemble needs the detection's true pose".into());
+                    continue;
+                };
+                if let Err(why) = self.simulated_pose_problem(d.obj_id, &gt) {
+                    results[i].reason = Some(why);
+                    continue;
+                }
             }
             match SquareCrop::new(d.bbox_xywh_px, (w, h), k, &self.config.crop) {
                 Ok(c) => {
@@ -571,6 +612,8 @@ impl<'g> Engine<'g> {
                         .enumerate()
                         .filter_map(|(j, d)| {
                             let o = self.objects.get(&d.obj_id)?;
+                            // A true pose the renderer refuses (behind the camera) cannot occlude anything.
+                            self.simulated_pose_problem(d.obj_id, &d.gt_pose?).ok()?;
                             Some(RenderItem {
                                 mesh: &o.mesh,
                                 pose: d.gt_pose?,

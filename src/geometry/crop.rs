@@ -12,15 +12,36 @@ use super::Intrinsics;
 use crate::{Error, Result};
 use nalgebra::{Matrix3, Vector2, Vector3};
 
+/// Largest crop side, px: 4.6 × SurfEmb's 224 and a multiple of 32 (the U-Net's need). A crop is resampled,
+/// rendered and run through every member at res², so this bounds each detection's memory (1024² RGB is 3 MiB, one
+/// member's queries 48 MiB).
+pub const MAX_CROP_RES_PX: u32 = 1024;
+
 /// How to build a crop from a box; the defaults are SurfEmb's inference settings.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct CropConfig {
     /// The crop side is the box's longer side × this (SurfEmb's `crop_scale`, 1.2).
     pub pad_factor: f64,
-    /// Output width = height in pixels (SurfEmb's `--res-crop`, 224).
+    /// Output width = height in pixels (SurfEmb's `--res-crop`, 224), 1..=[`MAX_CROP_RES_PX`].
     pub res_px: u32,
     /// Round the box corners (x1, y1, x2, y2) to integers first, half to even as numpy does (SurfEmb: yes).
     pub round_box: bool,
+}
+
+impl CropConfig {
+    /// Checks the resolution (1..=[`MAX_CROP_RES_PX`]) and the pad factor (finite, > 0).
+    pub fn validate(&self) -> Result<()> {
+        if self.res_px == 0 || self.res_px > MAX_CROP_RES_PX {
+            return Err(Error::invalid(
+                "crop resolution",
+                format!("{} px: must be in 1..={MAX_CROP_RES_PX}", self.res_px),
+            ));
+        }
+        if !(self.pad_factor.is_finite() && self.pad_factor > 0.0) {
+            return Err(Error::invalid("crop pad factor", format!("must be finite and > 0, got {}", self.pad_factor)));
+        }
+        Ok(())
+    }
 }
 
 impl Default for CropConfig {
@@ -47,19 +68,14 @@ pub struct SquareCrop {
 impl SquareCrop {
     /// The crop around `bbox_xywh_px` = (x, y, w, h) as BOP writes boxes (w = max x − min x). Errors on a
     /// non-finite or negative box, one with w = h = 0, a box with no pixel centre of the `image_wh_px` image in it,
-    /// an empty image, a zero resolution or a pad factor ≤ 0, and an invalid K.
+    /// an empty image, a resolution of 0 or above [`MAX_CROP_RES_PX`], a pad factor ≤ 0, and an invalid K.
     pub fn new(bbox_xywh_px: [f64; 4], image_wh_px: (u32, u32), k: &Intrinsics, cfg: &CropConfig) -> Result<Self> {
         k.validate()?;
         let [x, y, w, h] = bbox_xywh_px;
         if bbox_xywh_px.iter().any(|v| !v.is_finite()) || w < 0.0 || h < 0.0 {
             return Err(Error::invalid("bbox", format!("need finite x, y and w, h ≥ 0, got {bbox_xywh_px:?}")));
         }
-        if cfg.res_px == 0 {
-            return Err(Error::invalid("crop resolution", "must be > 0"));
-        }
-        if !(cfg.pad_factor.is_finite() && cfg.pad_factor > 0.0) {
-            return Err(Error::invalid("crop pad factor", format!("must be finite and > 0, got {}", cfg.pad_factor)));
-        }
+        cfg.validate()?;
         let (iw, ih) = image_wh_px;
         if iw == 0 || ih == 0 {
             return Err(Error::invalid("image size", format!("{iw}×{ih} is empty")));
@@ -105,7 +121,7 @@ impl SquareCrop {
     /// the four taps outside the image counting as 0 (OpenCV's constant-0 border), rounded to nearest.
     pub fn resample_rgb(&self, rgb: &[u8], width_px: u32, height_px: u32) -> Result<Vec<u8>> {
         check_len("rgb image", rgb.len(), width_px, height_px, 3)?;
-        let mut out = vec![0u8; self.res_px as usize * self.res_px as usize * 3];
+        let mut out = vec![0u8; self.output_len(3)?];
         self.resample_with(
             width_px,
             height_px,
@@ -123,9 +139,20 @@ impl SquareCrop {
             return Err(Error::invalid("channels", "must be > 0"));
         }
         check_len("f32 image", img.len(), width_px, height_px, channels)?;
-        let mut out = vec![0f32; self.res_px as usize * self.res_px as usize * channels];
+        let mut out = vec![0f32; self.output_len(channels)?];
         self.resample_with(width_px, height_px, channels, |i| img[i] as f64, |o, v| out[o] = v as f32);
         Ok(out)
+    }
+
+    /// res² × `channels`, checked: `res_px` is a public field, so it may exceed [`MAX_CROP_RES_PX`] here.
+    fn output_len(&self, channels: usize) -> Result<usize> {
+        if self.res_px > MAX_CROP_RES_PX {
+            return Err(Error::invalid("crop resolution", format!("{} px: must be ≤ {MAX_CROP_RES_PX}", self.res_px)));
+        }
+        (self.res_px as usize)
+            .checked_mul(self.res_px as usize)
+            .and_then(|n| n.checked_mul(channels))
+            .ok_or_else(|| Error::invalid("crop size", format!("{}² × {channels} overflows", self.res_px)))
     }
 
     fn resample_with(&self, w: u32, h: u32, ch: usize, src: impl Fn(usize) -> f64, mut dst: impl FnMut(usize, f64)) {
@@ -156,8 +183,8 @@ impl SquareCrop {
 }
 
 fn check_len(what: &str, len: usize, w: u32, h: u32, ch: usize) -> Result<()> {
-    let need = w as usize * h as usize * ch;
-    if len != need || need == 0 {
+    let need = (w as usize).checked_mul(h as usize).and_then(|n| n.checked_mul(ch));
+    if need != Some(len) || len == 0 {
         return Err(Error::shape(what, &[h as usize, w as usize, ch], &[len]));
     }
     Ok(())

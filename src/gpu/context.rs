@@ -2,7 +2,15 @@
 //! `POSEMBLE_ADAPTER=<substring>` forces one. The device gets the adapter's own limits.
 
 use crate::{Error, Result};
-use std::sync::OnceLock;
+use std::sync::{Arc, Mutex, OnceLock};
+
+/// The default memory budget of one render or depth batch (device textures and buffers plus the host copies of
+/// the readback), bytes: 2 GiB. wgpu cannot query free device memory, and a lavapipe "device" is host memory, so
+/// the budget keeps a render from growing into an allocation abort; `POSEMBLE_GPU_BUDGET_MIB` overrides it.
+pub const DEFAULT_MEMORY_BUDGET_BYTES: u64 = 2 << 30;
+
+/// The environment variable that overrides [`DEFAULT_MEMORY_BUDGET_BYTES`] (MiB, 1..=1 048 576).
+pub const MEMORY_BUDGET_ENV: &str = "POSEMBLE_GPU_BUDGET_MIB";
 
 /// The limits the splitting code obeys. They start as the device's and may be lowered (tests use that to run
 /// the split path on small inputs).
@@ -53,7 +61,12 @@ pub struct GpuContext {
     pub work_limits: WorkLimits,
     /// Compiled pipelines, built once per context.
     pub pipelines: super::PipelineCache,
+    /// Most bytes one render or depth batch may take ([`GpuContext::check_memory`]).
+    pub memory_budget_bytes: u64,
     adapters_found: Vec<String>,
+    /// Errors no error scope caught (wgpu's default handler would panic on them); [`GpuContext::checked`] turns
+    /// them into errors.
+    uncaptured: Arc<Mutex<Vec<String>>>,
 }
 
 const INSTALL_HINT: &str = "install Mesa's CPU Vulkan driver (lavapipe): \
@@ -121,6 +134,16 @@ impl GpuContext {
             })
             .await
             .map_err(|e| Error::gpu("request_device", format!("{} on {}: {e}", info.name, info.backend)))?;
+        // wgpu's default handler panics on an error outside every scope; record it instead, so the next
+        // `checked` call reports it.
+        let uncaptured: Arc<Mutex<Vec<String>>> = Arc::default();
+        let sink = uncaptured.clone();
+        device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
+            log::error!("uncaptured wgpu error: {e}");
+            if let Ok(mut v) = sink.lock() {
+                v.push(e.to_string());
+            }
+        }));
         let work_limits = WorkLimits {
             max_binding_bytes: limits.max_storage_buffer_binding_size.min(limits.max_buffer_size),
             max_workgroups_per_dim: limits.max_compute_workgroups_per_dimension,
@@ -134,7 +157,9 @@ impl GpuContext {
             info,
             work_limits,
             pipelines: super::PipelineCache::default(),
+            memory_budget_bytes: memory_budget_from_env()?,
             adapters_found,
+            uncaptured,
         })
     }
 
@@ -179,13 +204,71 @@ impl GpuContext {
         Ok(())
     }
 
-    /// Runs `f` inside a validation error scope and turns a validation error into `Error::Gpu`.
+    /// Runs `f` inside a validation and an out-of-memory error scope and turns either error (or one that no
+    /// scope caught since the last call) into `Error::Gpu` naming `op`.
     pub fn checked<T>(&self, op: &str, f: impl FnOnce() -> T) -> Result<T> {
-        let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let validation = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let oom = self.device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
         let out = f();
-        match pollster::block_on(scope.pop()) {
-            Some(e) => Err(Error::gpu(op, e.to_string())),
-            None => Ok(out),
+        // Scopes pop in reverse order of pushing.
+        let oom_err = pollster::block_on(oom.pop());
+        let validation_err = pollster::block_on(validation.pop());
+        if let Some(e) = oom_err {
+            return Err(Error::gpu(
+                op,
+                format!(
+                    "out of GPU memory ({e}); the memory budget is {} ({MEMORY_BUDGET_ENV} lowers it)",
+                    human_bytes(self.memory_budget_bytes)
+                ),
+            ));
         }
+        if let Some(e) = validation_err {
+            return Err(Error::gpu(op, e.to_string()));
+        }
+        let earlier: Vec<String> = self.uncaptured.lock().map(|mut v| std::mem::take(&mut *v)).unwrap_or_default();
+        if !earlier.is_empty() {
+            return Err(Error::gpu(op, format!("an earlier GPU operation failed: {}", earlier.join("; "))));
+        }
+        Ok(out)
+    }
+
+    /// Refuses work that needs more than [`GpuContext::memory_budget_bytes`], before anything is allocated:
+    /// `what` names the work (e.g. "render size 8192×8192"), `bytes` is what it needs (None when that overflows
+    /// u64), `detail` says what the bytes are.
+    pub fn check_memory(&self, what: &str, bytes: Option<u64>, detail: &str) -> Result<()> {
+        match bytes {
+            Some(b) if b <= self.memory_budget_bytes => Ok(()),
+            _ => Err(Error::invalid(
+                what,
+                format!(
+                    "needs {} ({detail}), more than the GPU memory budget of {} (set {MEMORY_BUDGET_ENV} to change it)",
+                    bytes.map_or("more than 2^64 bytes".to_string(), human_bytes),
+                    human_bytes(self.memory_budget_bytes)
+                ),
+            )),
+        }
+    }
+}
+
+/// `bytes` as "N bytes (X.Y GiB)" or "(X.Y MiB)".
+pub fn human_bytes(bytes: u64) -> String {
+    let (v, unit) = if bytes >= 1 << 30 {
+        (bytes as f64 / (1u64 << 30) as f64, "GiB")
+    } else {
+        (bytes as f64 / (1u64 << 20) as f64, "MiB")
+    };
+    format!("{bytes} bytes ({v:.1} {unit})")
+}
+
+/// [`DEFAULT_MEMORY_BUDGET_BYTES`], or `POSEMBLE_GPU_BUDGET_MIB` when set (1..=1 048 576 MiB, i.e. up to 1 TiB).
+fn memory_budget_from_env() -> Result<u64> {
+    match std::env::var(MEMORY_BUDGET_ENV) {
+        Err(_) => Ok(DEFAULT_MEMORY_BUDGET_BYTES),
+        Ok(s) => match s.trim().parse::<u64>() {
+            Ok(mib) if (1..=1 << 20).contains(&mib) => Ok(mib << 20),
+            _ => {
+                Err(Error::invalid(MEMORY_BUDGET_ENV, format!("{s:?}: expected a whole number of MiB in 1..=1048576")))
+            }
+        },
     }
 }

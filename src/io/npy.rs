@@ -75,13 +75,22 @@ pub fn read_npy<T: NpyElement>(path: impl AsRef<Path>) -> Result<(Vec<usize>, Ve
         .map(|&d| usize::try_from(d))
         .collect::<std::result::Result<_, _>>()
         .map_err(|_| Error::parse(path, "shape", "dimension does not fit in usize"))?;
+    // A header may claim any shape: refuse one the file cannot hold before reading (nothing is allocated for it).
+    let n = product(&shape).ok_or_else(|| Error::parse(path, "shape", format!("{shape:?} overflows")))?;
+    let file_bytes = std::fs::metadata(path).map_err(|e| Error::io(path, e))?.len();
+    if (n as u64).saturating_mul(std::mem::size_of::<T>() as u64) > file_bytes {
+        return Err(Error::parse(
+            path,
+            "shape",
+            format!("{shape:?} needs {n} elements of {} B, but the file has {file_bytes} B", std::mem::size_of::<T>()),
+        ));
+    }
     let order = npy.order();
     let dtype = npy.dtype();
     let reader = npy.data::<T>().map_err(|e| {
         Error::parse(path, "descr", format!("expected dtype {}, got {} ({e})", T::DESCR, dtype.descr()))
     })?;
     let data: Vec<T> = reader.collect::<std::io::Result<_>>().map_err(|e| Error::parse(path, "data", e.to_string()))?;
-    let n = product(&shape).ok_or_else(|| Error::parse(path, "shape", format!("{shape:?} overflows")))?;
     if data.len() != n {
         return Err(Error::shape(format!("data in {}", path.display()), &[n], &[data.len()]));
     }
@@ -133,4 +142,45 @@ pub fn write_npy_f32(path: impl AsRef<Path>, shape: &[usize], data: &[f32]) -> R
 /// Reads an f32 array (descr `'<f4'` or `'>f4'` only): (shape, row-major data).
 pub fn read_npy_f32(path: impl AsRef<Path>) -> Result<(Vec<usize>, Vec<f32>)> {
     read_npy(path)
+}
+
+/// Errors naming `path` and the first flat index of a non-finite value in `data`.
+pub fn check_finite(path: impl AsRef<Path>, data: &[f32]) -> Result<()> {
+    match data.iter().position(|v| !v.is_finite()) {
+        Some(i) => Err(Error::parse(path, "data", format!("non-finite value {} at flat index {i}", data[i]))),
+        None => Ok(()),
+    }
+}
+
+/// Reads a normalised network input crop: a (3, H, H) f32 array with H a multiple of 32 in 32..=1024
+/// ([`crate::geometry::crop::MAX_CROP_RES_PX`]) and every value finite. Returns (data, H); every error names
+/// the file.
+pub fn read_npy_crop_f32(path: impl AsRef<Path>) -> Result<(Vec<f32>, usize)> {
+    let path = path.as_ref();
+    let max = crate::geometry::crop::MAX_CROP_RES_PX as usize;
+    let (shape, data) = read_npy_f32(path)?;
+    if shape.len() != 3 || shape[0] != 3 || shape[1] != shape[2] {
+        return Err(Error::parse(path, "shape", format!("{shape:?}: expected (3, H, H)")));
+    }
+    let res = shape[1];
+    if res == 0 || res % 32 != 0 || res > max {
+        return Err(Error::parse(
+            path,
+            "shape",
+            format!("{shape:?}: the crop side H = {res} must be a multiple of 32 in 32..={max} (the U-Net's need)"),
+        ));
+    }
+    check_finite(path, &data)?;
+    Ok((data, res))
+}
+
+/// Reads an (n, 3) f32 array of points with every value finite. Returns (data, n); every error names the file.
+pub fn read_npy_points_f32(path: impl AsRef<Path>) -> Result<(Vec<f32>, usize)> {
+    let path = path.as_ref();
+    let (shape, data) = read_npy_f32(path)?;
+    if shape.len() != 2 || shape[1] != 3 {
+        return Err(Error::parse(path, "shape", format!("{shape:?}: expected (n, 3)")));
+    }
+    check_finite(path, &data)?;
+    Ok((data, shape[0]))
 }

@@ -65,12 +65,39 @@ pub fn depth_poses_per_submission(limits: &wgpu::Limits, width: u32, height: u32
     by_buffer.min(by_budget).min(by_layers).min(cap as u64) as usize
 }
 
+/// Bytes a depth batch of `n_poses` poses at `width × height` takes at its peak with `per_submission` poses per
+/// submission, None when that overflows u64: every output image (4 B/px each, on the host), the z-buffer (4 B/px),
+/// and per pose of one submission its texture layer (4 B/px) and three padded rows per row (download buffer, its
+/// mapped host copy, the poison fill).
+pub fn depth_batch_bytes(width: u32, height: u32, n_poses: usize, per_submission: usize) -> Option<u64> {
+    let px = (width as u64).checked_mul(height as u64)?;
+    let fixed = px.checked_mul(4)?.checked_mul((n_poses as u64).checked_add(1)?)?;
+    let align = wgpu::COPY_BYTES_PER_ROW_ALIGNMENT as u64;
+    let padded_rows = (width as u64 * 4).div_ceil(align) * align * height as u64;
+    let per_pose = px.checked_mul(4)?.checked_add(padded_rows.checked_mul(3)?)?;
+    fixed.checked_add(per_pose.checked_mul(per_submission.max(1) as u64)?)
+}
+
+/// Most poses per submission that keep [`depth_batch_bytes`] within `budget` (0 when not even one fits).
+fn poses_within_budget(budget: u64, width: u32, height: u32, n_poses: usize) -> usize {
+    let (Some(one), Some(two)) =
+        (depth_batch_bytes(width, height, n_poses, 1), depth_batch_bytes(width, height, n_poses, 2))
+    else {
+        return 0;
+    };
+    match budget.checked_sub(one) {
+        None => 0,
+        Some(room) => (1 + room / (two - one).max(1)).min(usize::MAX as u64) as usize,
+    }
+}
+
 impl Renderer {
     /// Camera depth (mm, 0 = background) of `mesh` alone at each of `poses`, with intrinsics `k` at
     /// `width × height`, in pose order; as many poses per submission as the device allows. A pose whose model
     /// centre is not in front of the camera gives an all-zero image (it is not drawn; the toolkit's renderer clips
     /// it), where [`Renderer::render`] would refuse it. Errors: a size of 0 or above the device's texture limit, a
-    /// pose that is not a rotation and a translation, an invalid K.
+    /// batch needing more than the memory budget ([`depth_batch_bytes`], checked before anything is allocated), a
+    /// pose that is not a rotation and a translation, an invalid K, an out-of-memory error of the device.
     pub fn render_depth_batch(
         &self,
         ctx: &GpuContext,
@@ -98,20 +125,24 @@ impl Renderer {
     ) -> Result<Vec<Vec<f32>>> {
         k.validate()?;
         let limits = ctx.device.limits();
-        let max_dim = limits.max_texture_dimension_2d;
-        if width == 0 || height == 0 || width > max_dim || height > max_dim {
-            return Err(Error::invalid("render size", format!("{width}×{height} (device allows 1..={max_dim})")));
-        }
+        let what = super::mesh::check_render_dims(ctx, width, height)?;
         if max_poses_per_submission == 0 {
             return Err(Error::invalid("depth batch", "at most 0 poses per submission"));
         }
         let per_submission = depth_poses_per_submission(&limits, width, height, max_poses_per_submission);
         if per_submission == 0 {
-            return Err(Error::invalid(
-                "render size",
-                format!("{width}×{height}: one depth image exceeds the device's buffer limit"),
-            ));
+            return Err(Error::invalid(what, "one depth image exceeds the device's buffer limit"));
         }
+        // The memory budget, before anything is allocated: the whole batch with one pose per submission must fit,
+        // and a submission takes no more poses than the budget leaves room for.
+        ctx.check_memory(
+            &format!("{what} (depth batch of {} poses)", poses.len()),
+            depth_batch_bytes(width, height, poses.len(), 1),
+            "4 B/px per pose's output, the z-buffer, and per pose of a submission its layer, download buffer, \
+             host copy and poison fill",
+        )?;
+        let per_submission =
+            per_submission.min(poses_within_budget(ctx.memory_budget_bytes, width, height, poses.len()));
         for (i, p) in poses.iter().enumerate() {
             p.validate(crate::geometry::pose::FILE_R_ORTHONORMAL_TOL)
                 .map_err(|e| Error::invalid(format!("depth batch pose {i}"), e.to_string()))?;
@@ -170,7 +201,10 @@ fn render_chunk(
     }
     let device = &ctx.device;
     let padded = padded_row_bytes(width);
-    let images = ctx.checked("render depth batch", || -> Result<Vec<Vec<f32>>> {
+    let size = padded as u64 * height as u64 * n as u64;
+    // Every texture and buffer first, in their own scope: an out-of-memory error ends here, before anything is
+    // submitted or mapped.
+    let (bind, layers, zbuf, staging) = ctx.checked("allocate depth batch", || {
         let cam_buf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some("depth batch cameras"),
             contents: &cameras,
@@ -216,6 +250,15 @@ fn render_chunk(
             usage: wgpu::TextureUsages::RENDER_ATTACHMENT,
             view_formats: &[],
         });
+        let staging = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("depth batch download"),
+            size,
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: true,
+        });
+        (bind, layers, zbuf, staging)
+    })?;
+    let images = ctx.checked("render depth batch", || -> Result<Vec<Vec<f32>>> {
         let zview = zbuf.create_view(&Default::default());
         let mut enc = device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("depth batch") });
         for layer in 0..n {
@@ -253,13 +296,6 @@ fn render_chunk(
             pass.draw_indexed(0..mesh.n_indices, 0, layer..layer + 1);
         }
         // One readback of every layer, poisoned first so a layer the copy missed shows up as NaN.
-        let size = padded as u64 * height as u64 * n as u64;
-        let staging = device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("depth batch download"),
-            size,
-            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: true,
-        });
         {
             let mut view = staging
                 .slice(..)

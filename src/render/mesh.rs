@@ -266,7 +266,9 @@ impl Renderer {
     }
 
     /// Renders `items` with intrinsics `k` into a `width × height` image. Errors: no items, a zero instance id,
-    /// a size of 0 or above the device's texture limit, a pose whose model centre is not in front of the camera.
+    /// a size of 0, above the device's texture limit or needing more than the memory budget
+    /// ([`check_render_size`]; checked before anything is allocated), a pose whose model centre is not in front of
+    /// the camera, and an out-of-memory error of the device.
     pub fn render(
         &self,
         ctx: &GpuContext,
@@ -277,10 +279,7 @@ impl Renderer {
         opts: &RenderOptions,
     ) -> Result<RenderOutput> {
         k.validate()?;
-        let max_dim = ctx.device.limits().max_texture_dimension_2d;
-        if width == 0 || height == 0 || width > max_dim || height > max_dim {
-            return Err(Error::invalid("render size", format!("{width}×{height} (device allows 1..={max_dim})")));
-        }
+        check_render_size(ctx, width, height)?;
         if items.is_empty() {
             return Err(Error::invalid("render items", "nothing to render"));
         }
@@ -320,7 +319,11 @@ impl Renderer {
             })
             .collect();
         let device = &ctx.device;
-        let out = ctx.checked("render", || -> Result<RenderOutput> {
+        let extent = wgpu::Extent3d { width, height, depth_or_array_layers: 1 };
+        let align = wgpu::COPY_BYTES_PER_ROW_ALIGNMENT;
+        // Every texture and buffer first, in their own scope: an out-of-memory error ends here, before anything
+        // is submitted or mapped.
+        let (bind, textures, zbuf, staging) = ctx.checked("allocate render targets", || {
             let cam_buf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
                 label: Some("render camera"),
                 contents: bytemuck::bytes_of(&cam),
@@ -339,7 +342,6 @@ impl Renderer {
                     wgpu::BindGroupEntry { binding: 1, resource: obj_buf.as_entire_binding() },
                 ],
             });
-            let extent = wgpu::Extent3d { width, height, depth_or_array_layers: 1 };
             let make = |format, label: &str, usage| {
                 device.create_texture(&wgpu::TextureDescriptor {
                     label: Some(label),
@@ -358,6 +360,23 @@ impl Renderer {
                 FORMATS.iter().zip(names).map(|(&f, n)| make(f, n, colour_usage)).collect();
             let zbuf =
                 make(wgpu::TextureFormat::Depth32Float, "render z-buffer", wgpu::TextureUsages::RENDER_ATTACHMENT);
+            // Download: one staging buffer per target, rows padded to COPY_BYTES_PER_ROW_ALIGNMENT.
+            let staging: Vec<(wgpu::Buffer, u32, u32)> = BYTES_PER_PIXEL
+                .iter()
+                .map(|&bpp| {
+                    let padded = (width * bpp).div_ceil(align) * align;
+                    let buf = device.create_buffer(&wgpu::BufferDescriptor {
+                        label: Some("render download"),
+                        size: padded as u64 * height as u64,
+                        usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+                        mapped_at_creation: false,
+                    });
+                    (buf, padded, bpp)
+                })
+                .collect();
+            (bind, textures, zbuf, staging)
+        })?;
+        let out = ctx.checked("render", || -> Result<RenderOutput> {
             let views: Vec<wgpu::TextureView> = textures.iter().map(|t| t.create_view(&Default::default())).collect();
             let zview = zbuf.create_view(&Default::default());
             let bg = opts.background_rgb;
@@ -404,17 +423,7 @@ impl Renderer {
                     pass.draw_indexed(0..it.mesh.n_indices, 0, slot as u32..slot as u32 + 1);
                 }
             }
-            // Download: one staging buffer per target, rows padded to COPY_BYTES_PER_ROW_ALIGNMENT.
-            let align = wgpu::COPY_BYTES_PER_ROW_ALIGNMENT;
-            let mut staging = Vec::new();
-            for (tex, &bpp) in textures.iter().zip(BYTES_PER_PIXEL.iter()) {
-                let padded = (width * bpp).div_ceil(align) * align;
-                let buf = device.create_buffer(&wgpu::BufferDescriptor {
-                    label: Some("render download"),
-                    size: padded as u64 * height as u64,
-                    usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-                    mapped_at_creation: false,
-                });
+            for (tex, (buf, padded, _)) in textures.iter().zip(&staging) {
                 enc.copy_texture_to_buffer(
                     wgpu::TexelCopyTextureInfo {
                         texture: tex,
@@ -423,16 +432,15 @@ impl Renderer {
                         aspect: wgpu::TextureAspect::All,
                     },
                     wgpu::TexelCopyBufferInfo {
-                        buffer: &buf,
+                        buffer: buf,
                         layout: wgpu::TexelCopyBufferLayout {
                             offset: 0,
-                            bytes_per_row: Some(padded),
+                            bytes_per_row: Some(*padded),
                             rows_per_image: Some(height),
                         },
                     },
                     extent,
                 );
-                staging.push((buf, padded, bpp));
             }
             ctx.queue.submit([enc.finish()]);
             let mut planes: Vec<Vec<u8>> = Vec::new();
@@ -460,4 +468,45 @@ impl Renderer {
         })??;
         Ok(out)
     }
+}
+
+/// Bytes one [`Renderer::render`] at `width × height` takes at its peak, None when that overflows u64: the four
+/// colour targets and the z-buffer (32 B/px), one download buffer per target (rows padded to wgpu's copy
+/// alignment), their mapped host copies, the packed planes (28 B/px) and the output with its intermediate
+/// (39 B/px): about 155 B/px.
+pub fn render_bytes(width: u32, height: u32) -> Option<u64> {
+    let px = (width as u64).checked_mul(height as u64)?;
+    let align = wgpu::COPY_BYTES_PER_ROW_ALIGNMENT as u64;
+    let staging = BYTES_PER_PIXEL.iter().try_fold(0u64, |acc, &bpp| {
+        acc.checked_add((width as u64 * bpp as u64).div_ceil(align) * align * height as u64)
+    })?;
+    let per_px: u64 = BYTES_PER_PIXEL.iter().map(|&b| b as u64).sum::<u64>() + 4; // targets + z-buffer
+    let device = px.checked_mul(per_px)?.checked_add(staging)?;
+    let host = staging.checked_add(px.checked_mul(28 + 39)?)?;
+    device.checked_add(host)
+}
+
+/// The size checks every render entry point shares: each side in 1..= the device's texture limit. Returns the
+/// subject of a size error, "render size W×H".
+pub(super) fn check_render_dims(ctx: &GpuContext, width: u32, height: u32) -> Result<String> {
+    let max_dim = ctx.device.limits().max_texture_dimension_2d;
+    let what = format!("render size {width}×{height}");
+    if width == 0 || height == 0 || width > max_dim || height > max_dim {
+        return Err(Error::invalid(
+            what,
+            format!("each side must be in 1..={max_dim} px (the device's texture limit)"),
+        ));
+    }
+    Ok(what)
+}
+
+/// Refuses a render size before anything is allocated: 0, above the device's texture limit, or needing more
+/// than the context's memory budget ([`render_bytes`]). The error's subject is "render size W×H".
+pub fn check_render_size(ctx: &GpuContext, width: u32, height: u32) -> Result<()> {
+    let what = check_render_dims(ctx, width, height)?;
+    ctx.check_memory(
+        &what,
+        render_bytes(width, height),
+        "colour targets, z-buffer, download buffers and host copies, about 155 B/px",
+    )
 }

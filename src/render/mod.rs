@@ -1,13 +1,17 @@
 //! The renderer: meshes with poses and K at W×H → per-pixel camera depth (mm, 0 = background), model-frame
 //! coordinates (mm), instance ids (visible part, 0 = background) and Lambertian-shaded RGB, z-buffered on the
 //! GPU ([`mesh`]); per-object full silhouettes by rendering objects alone. [`cpu`] is the f64 ray-caster the
-//! tests hold it against. [`depth`] renders many poses of one mesh to depth only, in batches (for VSD).
+//! tests hold it against. [`depth`] renders many poses of one mesh to depth only, in batches (for VSD). Every
+//! entry point checks the size against the device's texture limit and the context's memory budget
+//! ([`check_render_size`], [`depth_batch_bytes`]) before it allocates, and turns a device out-of-memory error
+//! into an error.
 
 pub mod cpu;
 pub mod depth;
 pub mod mesh;
 
-pub use mesh::{GpuMesh, RenderItem, RenderOptions, Renderer};
+pub use depth::depth_batch_bytes;
+pub use mesh::{check_render_size, render_bytes, GpuMesh, RenderItem, RenderOptions, Renderer};
 
 /// What one render produced, row-major, `width × height` pixels.
 #[derive(Clone, Debug, PartialEq)]

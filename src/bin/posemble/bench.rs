@@ -1,7 +1,8 @@
 //! `posemble bench`: the stage-by-stage harness of `posemble::bench`, printed as a table, written as JSON.
 
 use anyhow::Result;
-use posemble::bench::{run_bench, BenchConfig};
+use posemble::bench::{run_bench, BenchConfig, MAX_BENCH_MEMBER_COUNTS};
+use posemble::engine::limits;
 use posemble::gpu::GpuContext;
 use posemble::io::models::ModelSet;
 use posemble::Error;
@@ -13,19 +14,19 @@ pub struct BenchArgs {
     /// Small sizes, N ∈ {1, 2} (what CI runs so the harness cannot rot).
     #[arg(long)]
     pub quick: bool,
-    /// Member counts, comma-separated (default 1,5,10; quick 1,2).
+    /// Member counts, comma-separated, at most 16 counts, each 1..=64 (default 1,5,10; quick 1,2).
     #[arg(long, value_delimiter = ',')]
     pub members: Vec<usize>,
-    /// Pipeline crop side, px (default 224; quick 64).
+    /// Pipeline crop side, px, 1..=1024 (default 224; quick 64).
     #[arg(long)]
     pub res: Option<u32>,
-    /// Surface samples m (default 50 000; quick 2 000).
+    /// Surface samples m, 4..=262144 (default 50 000; quick 2 000).
     #[arg(long)]
     pub samples: Option<usize>,
-    /// Hypotheses per member (default 10 000; quick 256).
+    /// Hypotheses per member, 1..=65535 (default 10 000; quick 256).
     #[arg(long)]
     pub hypotheses: Option<usize>,
-    /// Network crop side, px (default 64; quick 32).
+    /// Network crop side, px, a multiple of 32 in 32..=1024 (default 64; quick 32).
     #[arg(long)]
     pub nets_res: Option<usize>,
     /// Skip the network stage.
@@ -42,24 +43,32 @@ pub struct BenchArgs {
 pub fn bench(a: &BenchArgs) -> Result<Value> {
     let mut cfg = if a.quick { BenchConfig::quick() } else { BenchConfig::full() };
     if !a.members.is_empty() {
+        if a.members.len() > MAX_BENCH_MEMBER_COUNTS {
+            anyhow::bail!("--members: {} counts, at most {MAX_BENCH_MEMBER_COUNTS}", a.members.len());
+        }
+        for &n in &a.members {
+            limits::check_members("--members", n)?;
+        }
         cfg.members = a.members.clone();
     }
     if let Some(r) = a.res {
+        limits::check_res_px("--res", r, false)?;
         cfg.res_px = r;
     }
     if let Some(m) = a.samples {
+        limits::check_surface_samples("--samples", m)?;
         cfg.surface_samples = m;
     }
     if let Some(h) = a.hypotheses {
+        limits::check_hypotheses("--hypotheses", h)?;
         cfg.n_hyp = h;
     }
     if let Some(r) = a.nets_res {
-        if r == 0 || r % 32 != 0 {
-            anyhow::bail!("--nets-res must be a positive multiple of 32, got {r}");
-        }
+        limits::check_res_px("--nets-res", u32::try_from(r).unwrap_or(u32::MAX), true)?;
         cfg.nets_res_px = r;
     }
     cfg.nets = !a.no_nets;
+    cfg.validate()?;
     let models_dir =
         a.models.clone().unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/models/lmo"));
     let models = ModelSet::load(&models_dir)?;

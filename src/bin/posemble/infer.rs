@@ -1,14 +1,12 @@
-//! `posemble infer`, `posemble estimate`, `posemble debug`, `posemble demo`: the engine over a dataset, its
-//! reports (BOP AR per member and for the ensemble mean, calibration per representation), and the debug view.
+//! `posemble infer`, `posemble estimate`, `posemble debug`: the engine over a dataset, its reports (BOP AR per
+//! member and for the ensemble mean, calibration per representation), and the debug view (`demo` is in demo.rs).
 
 use crate::bop_eval::EvalArgs;
 use crate::calibration::plots_for_domain;
 use anyhow::{Context, Result};
 use posemble::calibration::evaluation::{evaluate_dataset, DomainReport, EvalConfig as CalEvalConfig};
-use posemble::engine::runner::{
-    image_detections, pose_from_json, run_dataset, run_images, DetectionSource, RunConfig, RunSummary,
-};
-use posemble::engine::{DetectionResult, Engine, EngineConfig, MemberSource, SimulatedEnsemble};
+use posemble::engine::runner::{image_detections, run_dataset, run_images, DetectionSource, RunConfig, RunSummary};
+use posemble::engine::{limits, DetectionResult, Engine, EngineConfig, MemberSource, SimulatedEnsemble};
 use posemble::ensemble::Representation;
 use posemble::gpu::GpuContext;
 use posemble::io::bop::BopDataset;
@@ -35,7 +33,7 @@ pub struct EngineOpts {
     /// Run the SIMULATED ensemble (no trained weights needed; uses the dataset's GT poses to fake the networks).
     #[arg(long)]
     pub simulated: bool,
-    /// Members of the simulated ensemble.
+    /// Members of the simulated ensemble, 2..=64.
     #[arg(long, default_value_t = 10)]
     pub members: usize,
     /// Query noise σ of the simulated members (keys have amplitude 2.5).
@@ -47,13 +45,13 @@ pub struct EngineOpts {
     /// Fraction of wrong correspondences of the simulated members.
     #[arg(long, default_value_t = 0.1)]
     pub outliers: f64,
-    /// Crop side in px (divisible by 32 for networks).
+    /// Crop side in px, 1..=1024 (a multiple of 32 for networks).
     #[arg(long)]
     pub res: Option<u32>,
-    /// Hypotheses per member and detection.
+    /// Hypotheses per member and detection, 1..=65535.
     #[arg(long)]
     pub hypotheses: Option<usize>,
-    /// Surface samples per object (m).
+    /// Surface samples per object (m), 4..=262144.
     #[arg(long)]
     pub samples: Option<usize>,
     /// Skip the local refinement.
@@ -68,19 +66,23 @@ pub struct EngineOpts {
 }
 
 impl EngineOpts {
+    /// The engine settings, every argument checked against its bound first ([`limits`]; the error names it).
     pub fn config(&self) -> Result<EngineConfig> {
         let mut c = if self.quick { EngineConfig::quick() } else { EngineConfig::default() };
         if let Some(r) = self.res {
-            if r == 0 {
-                anyhow::bail!("--res must be > 0");
-            }
+            limits::check_res_px("--res", r, !self.simulated && self.simulated_sigma.is_none())?;
             c.crop.res_px = r;
         }
         if let Some(h) = self.hypotheses {
+            limits::check_hypotheses("--hypotheses", h)?;
             c.estimator.n_hyp = h;
         }
         if let Some(m) = self.samples {
+            limits::check_surface_samples("--samples", m)?;
             c.surface_samples = m;
+        }
+        if self.simulated || self.simulated_sigma.is_some() {
+            limits::check_range("--members", self.members as u64, 2, limits::MAX_MEMBERS as u64)?;
         }
         c.estimator.refine = !self.no_refine;
         c.estimator.seed = self.seed;
@@ -114,9 +116,6 @@ impl EngineOpts {
         let source = if self.simulated {
             if !self.weights.is_empty() {
                 anyhow::bail!("pass either --weights or --simulated, not both");
-            }
-            if self.members < 2 {
-                anyhow::bail!("--members must be ≥ 2 for an ensemble, got {}", self.members);
             }
             MemberSource::Simulated(SimulatedEnsemble {
                 members: self.members,
@@ -227,6 +226,7 @@ fn per_detection_ms(s: &RunSummary) -> Value {
 
 /// `posemble infer` (and `estimate` with `eval = false`).
 pub fn infer_run(a: &InferArgs, eval: bool) -> Result<InferOutput> {
+    a.engine.normalised().config()?;
     let ctx = GpuContext::shared()?;
     let mdir = models_dir(&a.dataset, a.models.as_deref());
     let models = ModelSet::load(&mdir)?;
@@ -398,17 +398,23 @@ pub struct DebugArgs {
     /// Output PNG.
     #[arg(long)]
     pub out: PathBuf,
-    /// Width and height of the PNG, px.
+    /// Width of the PNG, px, 64..=4096.
     #[arg(long, default_value_t = 1280)]
     pub width: u32,
+    /// Height of the PNG, px, 64..=4096.
     #[arg(long, default_value_t = 900)]
     pub height: u32,
     #[command(flatten)]
     pub engine: EngineOpts,
 }
 
+/// Smallest and largest side of the debug view's PNG, px: the view is laid out for about 1280×900 and rendered in
+/// one RGBA texture (4096² is 64 MiB).
+const MIN_DEBUG_VIEW_PX: u64 = 64;
+const MAX_DEBUG_VIEW_PX: u64 = 4096;
+
 /// Finds the `index`-th detection of the dataset and runs its image with debug data kept.
-fn debug_detection<'g>(
+pub fn debug_detection<'g>(
     engine: &Engine<'g>,
     ds: &BopDataset,
     source: &DetectionSource,
@@ -498,6 +504,9 @@ pub fn write_debug_view(
 
 /// `posemble debug`.
 pub fn debug(a: &DebugArgs) -> Result<Value> {
+    limits::check_range("--width", a.width as u64, MIN_DEBUG_VIEW_PX, MAX_DEBUG_VIEW_PX)?;
+    limits::check_range("--height", a.height as u64, MIN_DEBUG_VIEW_PX, MAX_DEBUG_VIEW_PX)?;
+    a.engine.normalised().config()?;
     let ctx = GpuContext::shared()?;
     let models = ModelSet::load(models_dir(&a.dataset, a.models.as_deref()))?;
     let mut opts = a.engine.normalised();
@@ -527,184 +536,4 @@ pub fn debug(a: &DebugArgs) -> Result<Value> {
         "png": path, "scene_id": scene_id, "im_id": im_id, "obj_id": det.detection.obj_id,
         "ensemble": engine.source().label(), "members_with_pose": det.member_poses.len(), "reason": det.reason,
     }))
-}
-
-/// `posemble demo` arguments.
-#[derive(clap::Args, Clone, Debug)]
-pub struct DemoArgs {
-    /// A BOP models folder (default: the shipped T-LESS-like parts).
-    #[arg(long)]
-    pub models: Option<PathBuf>,
-    /// Output folder.
-    #[arg(long, default_value = "out/demo")]
-    pub out: PathBuf,
-    /// Images to synthesise (one scene).
-    #[arg(long, default_value_t = 3)]
-    pub images: u32,
-    /// Skip VSD in the BOP evaluation.
-    #[arg(long)]
-    pub no_vsd: bool,
-    #[command(flatten)]
-    pub engine: EngineOpts,
-}
-
-/// Per detection: GT, mean, std and error vs GT (read back from the run's JSON lines, as a user's tool would).
-fn detection_table(dataset: &Path, run: &RunSummary, models_dir: &Path) -> Result<Vec<Value>> {
-    use posemble::ensemble::{align_to, ContinuousMode};
-    use posemble::geometry::rotation::geodesic_angle_rad;
-    let info = read_models_info(models_dir.join("models_info.json"))?;
-    let ds = BopDataset::open(dataset, "test")?;
-    let text = std::fs::read_to_string(&run.images_jsonl).map_err(|e| Error::io(&run.images_jsonl, e))?;
-    let mut rows = Vec::new();
-    for line in text.lines().filter(|l| !l.trim().is_empty()) {
-        let v: Value =
-            serde_json::from_str(line).map_err(|e| Error::parse(&run.images_jsonl, "line", e.to_string()))?;
-        let (scene_id, im_id) = (v["scene_id"].as_u64().unwrap_or(0) as u32, v["im_id"].as_u64().unwrap_or(0) as u32);
-        let scene = ds.scene(scene_id)?;
-        let gt_list = scene.gt.as_ref().and_then(|g| g.get(&im_id));
-        for d in v["detections"].as_array().into_iter().flatten() {
-            let obj_id = d["obj_id"].as_u64().unwrap_or(0) as u32;
-            let gt = d["gt_id"].as_u64().and_then(|g| gt_list.and_then(|l| l.get(g as usize))).map(|g| g.pose);
-            let mean =
-                d["ensemble"].get("mean_pose").and_then(|v| pose_from_json(v, &run.images_jsonl, "mean_pose").ok());
-            let syms = info.get(&obj_id).map(|i| i.symmetries.clone()).unwrap_or_default();
-            let err = match (gt, mean) {
-                (Some(g), Some(m)) => align_to(&g, &m, &syms, ContinuousMode::Exact).ok().map(|a| {
-                    json!({ "rot_deg": geodesic_angle_rad(&m.r, &a.r).to_degrees(), "t_mm": (m.t_mm - a.t_mm).norm() })
-                }),
-                _ => None,
-            };
-            let std = &d["ensemble"]["std"];
-            rows.push(json!({
-                "scene_id": scene_id, "im_id": im_id, "obj_id": obj_id,
-                "gt_t_mm": gt.map(|g| [g.t_mm.x, g.t_mm.y, g.t_mm.z]),
-                "mean_t_mm": mean.map(|m| [m.t_mm.x, m.t_mm.y, m.t_mm.z]),
-                "mean_R": mean.map(|m| m.r_row_major()),
-                "std_t_mm": std.get("translation"),
-                "std_rotvec_rad": std.get("rotvec"),
-                "error_vs_gt": err,
-                "members_with_pose": d["members"].as_array().map_or(0, |m| m.iter().filter(|x| !x["pose"].is_null()).count()),
-                "reason": d["reason"],
-            }));
-        }
-    }
-    Ok(rows)
-}
-
-fn print_human(v: &Value, rows: &[Value]) {
-    eprintln!("\n== posemble demo: {} ==", v["ensemble_label"].as_str().unwrap_or(""));
-    eprintln!(
-        "{:>5} {:>5} {:>4} | {:>26} | {:>20} | {:>16} | {:>14}",
-        "scene", "image", "obj", "mean t (mm)", "std t (mm)", "std rotvec (°)", "err (°, mm)"
-    );
-    let f3 = |x: &Value, s: f64| -> String {
-        x.as_array().map_or("-".into(), |a| {
-            a.iter().map(|y| format!("{:.1}", y.as_f64().unwrap_or(f64::NAN) * s)).collect::<Vec<_>>().join(" ")
-        })
-    };
-    for r in rows {
-        let err = &r["error_vs_gt"];
-        eprintln!(
-            "{:>5} {:>5} {:>4} | {:>26} | {:>20} | {:>16} | {:>14}",
-            r["scene_id"].to_string(),
-            r["im_id"].to_string(),
-            r["obj_id"].to_string(),
-            f3(&r["mean_t_mm"], 1.0),
-            f3(&r["std_t_mm"], 1.0),
-            f3(&r["std_rotvec_rad"], 180.0 / std::f64::consts::PI),
-            if err.is_null() {
-                "-".to_string()
-            } else {
-                format!(
-                    "{:.2}, {:.1}",
-                    err["rot_deg"].as_f64().unwrap_or(f64::NAN),
-                    err["t_mm"].as_f64().unwrap_or(f64::NAN)
-                )
-            },
-        );
-    }
-    if let Some(b) = v.get("bop") {
-        eprintln!("BOP AR (ensemble mean): {}", b["ensemble_mean"]);
-        eprintln!("BOP AR (ensemble mean, by domain): {}", b["ensemble_mean_by_domain"]);
-        eprintln!("BOP AR (members, mean/std): {}", b["members_mean_std"]);
-    }
-    if let Some(c) = v.get("calibration") {
-        for d in c.as_array().into_iter().flatten() {
-            eprintln!("UCS {} ({} instances): {}", d["domain"].as_str().unwrap_or(""), d["instances"], d["ucs_pooled"]);
-        }
-    }
-    eprintln!("plots: {}", v["calibration_files"]["plots"]);
-    eprintln!("debug view: {}", v["debug_png"]);
-}
-
-/// `posemble demo`: synthesise, infer, evaluate, draw.
-pub fn demo(a: &DemoArgs) -> Result<Value> {
-    let models = a.models.clone().unwrap_or_else(crate::default_models);
-    let dataset = a.out.join("dataset");
-    let synth_cfg = posemble::synth::SynthConfig {
-        scenes: 1,
-        images_per_scene: a.images,
-        seed: a.engine.seed,
-        ..Default::default()
-    };
-    let written = crate::synth(&models, &dataset, &synth_cfg)?;
-    let mut engine = a.engine.normalised();
-    engine.simulated = engine.weights.is_empty();
-    engine.quick = true;
-    let infer_args = InferArgs {
-        dataset: dataset.clone(),
-        test_split: "test".into(),
-        detections: None,
-        gt_crops: true,
-        models: None,
-        max_images: None,
-        depth: false,
-        no_eval: false,
-        no_vsd: a.no_vsd,
-        out: a.out.join("run"),
-        engine: engine.clone(),
-    };
-    let run = infer_run(&infer_args, true)?;
-    let mut v = run.value;
-    let label = if engine.simulated {
-        format!(
-            "SIMULATED ensemble of {} members (no trained weights in the repository: each member's query image is \
-             faked from the GT pose with its own random keys + noise σ = {}, {} % wrong correspondences)",
-            engine.members,
-            engine.sigma,
-            engine.outliers * 100.0
-        )
-    } else {
-        format!("trained networks ({} checkpoint paths)", engine.weights.len())
-    };
-    v["ensemble_label"] = json!(label);
-    v["dataset"] = written;
-    // Debug view of detection 0 with the dataset-level reliability curves.
-    let ctx = GpuContext::shared()?;
-    let mset = ModelSet::load(dataset.join("models"))?;
-    let mut eng = engine.build(ctx, &mset)?;
-    eng.config.keep_debug = true;
-    let ds = BopDataset::open(&dataset, "test")?;
-    let (scene_id, im_id, det, _) = debug_detection(&eng, &ds, &DetectionSource::GtCrops, 0)?;
-    let png = a.out.join("debug_view.png");
-    let curves = curves_from_report(&run.calibration);
-    let png = write_debug_view(
-        &eng,
-        scene_id,
-        im_id,
-        0,
-        &det,
-        curves,
-        "reliability: whole demo dataset, pooled per representation",
-        &png,
-        (1280, 900),
-    );
-    v["debug_png"] = match png {
-        Ok(p) => json!(p),
-        Err(e) => json!(format!("not written: {e:#}")),
-    };
-    let rows = detection_table(&dataset, &run.summary, &dataset.join("models"))?;
-    print_human(&v, &rows);
-    v["detections"] = json!(rows);
-    Ok(v)
 }

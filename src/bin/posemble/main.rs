@@ -1,10 +1,12 @@
 //! The `posemble` command line: a thin layer over the library. Every subcommand validates its arguments,
-//! calls the library and prints JSON on stdout. Exit codes: 0 success, 1 error (message on stderr), 2 usage.
+//! calls the library and prints JSON on stdout (`demo` on a terminal: only with `--json`). Exit codes: 0 success,
+//! 1 error (message on stderr), 2 usage.
 
 mod bench;
 mod bop_eval;
 mod calibration;
 mod debug_view;
+mod demo;
 mod infer;
 mod nets;
 
@@ -62,25 +64,26 @@ enum Cmd {
         /// Output dataset folder (created).
         #[arg(long)]
         out: PathBuf,
-        /// Number of scenes.
+        /// Number of scenes, 1..=1000.
         #[arg(long, default_value_t = 1)]
         scenes: u32,
-        /// Images per scene.
+        /// Images per scene, 1..=10000 (scenes × images at most 100 000).
         #[arg(long, default_value_t = 3)]
         images: u32,
         /// Seed of every random choice; the same seed gives identical files.
         #[arg(long, default_value_t = 0)]
         seed: u64,
-        /// Fewest objects per image.
+        /// Fewest objects per image, 1..=64.
         #[arg(long, default_value_t = 3)]
         min_objects: u32,
-        /// Most objects per image.
+        /// Most objects per image, min-objects..=64.
         #[arg(long, default_value_t = 5)]
         max_objects: u32,
-        /// Image width, px (K is LM-O's, scaled with the size).
+        /// Image width, px, 1..=4096 (K is LM-O's, scaled with the size; the render's memory budget may refuse
+        /// less).
         #[arg(long, default_value_t = 640)]
         width: u32,
-        /// Image height, px.
+        /// Image height, px, 1..=4096.
         #[arg(long, default_value_t = 480)]
         height: u32,
     },
@@ -108,7 +111,7 @@ enum Cmd {
     },
     /// The main job: synthesise a small scene from the shipped models, run a 10-member ensemble on it end to end
     /// (SIMULATED unless --weights is given), evaluate (BOP AR, UCS per representation) and write a debug PNG.
-    Demo(infer::DemoArgs),
+    Demo(demo::DemoArgs),
     /// Run an ensemble over a BOP dataset: one BOP19 CSV per member and for the ensemble mean, a JSON line per
     /// image with every detection's member poses, mean and standard deviations, and (where the dataset has GT)
     /// the BOP and calibration reports. Resumable: rerun the same command to continue.
@@ -254,6 +257,8 @@ impl EvalOpts {
 fn main() {
     let cli = Cli::parse();
     match run(cli) {
+        // A command that printed its report elsewhere (demo on a terminal).
+        Ok(Value::Null) => {}
         Ok(v) => match serde_json::to_string_pretty(&v) {
             Ok(s) => println!("{s}"),
             Err(e) => {
@@ -274,6 +279,7 @@ fn run(cli: Cli) -> Result<Value> {
         Cmd::ModelInfo { model } => model_info(&model),
         Cmd::Render { model, camera, pose, out } => render(&model, &camera, &pose, &out),
         Cmd::Synth { models, out, scenes, images, seed, min_objects, max_objects, width, height } => {
+            check_synth_args(scenes, images, min_objects, max_objects, width, height)?;
             let mut cfg = SynthConfig { scenes, images_per_scene: images, seed, ..Default::default() };
             cfg.scene.objects_per_image = (min_objects, max_objects);
             scale_camera(&mut cfg, width, height)?;
@@ -283,7 +289,7 @@ fn run(cli: Cli) -> Result<Value> {
         Cmd::EnsembleStats(a) => calibration::ensemble_stats_cmd(&a),
         Cmd::Uncertainty(a) => calibration::uncertainty(&a),
         Cmd::UcsSim(a) => calibration::ucs_sim(&a),
-        Cmd::Demo(a) => infer::demo(&a),
+        Cmd::Demo(a) => demo::demo(&a),
         Cmd::Infer(a) => infer::infer(&a),
         Cmd::Estimate(a) => infer::estimate(&a),
         Cmd::Debug(a) => infer::debug(&a),
@@ -300,6 +306,29 @@ fn run(cli: Cli) -> Result<Value> {
         }
         Cmd::P3p { input, out, cpu } => p3p::run(&input, &out, cpu),
     }
+}
+
+/// Bounds of `synth`'s arguments. BOP writes scene and image ids with 6 digits; these keep a run to a size
+/// that finishes (100 000 images) and each image's objects to what one render holds.
+const MAX_SYNTH_SCENES: u64 = 1000;
+const MAX_SYNTH_IMAGES_PER_SCENE: u64 = 10_000;
+const MAX_SYNTH_IMAGES: u64 = 100_000;
+const MAX_SYNTH_OBJECTS_PER_IMAGE: u64 = 64;
+const MAX_SYNTH_SIDE_PX: u64 = 4096;
+
+fn check_synth_args(scenes: u32, images: u32, min_obj: u32, max_obj: u32, width: u32, height: u32) -> Result<()> {
+    use posemble::engine::limits::check_range;
+    check_range("--scenes", scenes as u64, 1, MAX_SYNTH_SCENES)?;
+    check_range("--images", images as u64, 1, MAX_SYNTH_IMAGES_PER_SCENE)?;
+    let total = scenes as u64 * images as u64;
+    if total > MAX_SYNTH_IMAGES {
+        anyhow::bail!("--scenes × --images: {scenes} × {images} = {total} images, more than {MAX_SYNTH_IMAGES}");
+    }
+    check_range("--min-objects", min_obj as u64, 1, MAX_SYNTH_OBJECTS_PER_IMAGE)?;
+    check_range("--max-objects", max_obj as u64, min_obj as u64, MAX_SYNTH_OBJECTS_PER_IMAGE)?;
+    check_range("--width", width as u64, 1, MAX_SYNTH_SIDE_PX)?;
+    check_range("--height", height as u64, 1, MAX_SYNTH_SIDE_PX)?;
+    Ok(())
 }
 
 pub fn default_models() -> PathBuf {
@@ -378,7 +407,18 @@ fn render(model: &Path, camera: &Path, pose_path: &Path, out: &Path) -> Result<V
         .map_err(|e| Error::parse(pose_path, "cam_R_m2c/cam_t_m2c", e.to_string()))?;
     let mesh = posemble::io::models::load_mesh(model)?;
     let ctx = GpuContext::new()?;
+    // Size and pose problems name the file they come from, before anything is allocated.
+    posemble::render::check_render_size(&ctx, w, h).map_err(|e| Error::parse(camera, "width/height", e.to_string()))?;
     let gm = GpuMesh::new(&ctx, &mesh, "model").with_context(|| format!("{}", model.display()))?;
+    let z_mm = pose.transform_vec(&gm.center_mm).z;
+    if z_mm <= 0.0 {
+        return Err(Error::parse(
+            pose_path,
+            "cam_t_m2c",
+            format!("puts the model's centre behind the camera (z = {z_mm:.1} mm); nothing to render"),
+        )
+        .into());
+    }
     let renderer = Renderer::new(&ctx)?;
     let item = RenderItem { mesh: &gm, pose, instance_id: 1, albedo: [0.8, 0.8, 0.8] };
     let r = renderer.render(&ctx, &[item], &k, w, h, &RenderOptions::default())?;
@@ -407,7 +447,7 @@ pub fn synth(models_dir: &Path, out: &Path, cfg: &SynthConfig) -> Result<Value> 
     let models = ModelSet::load(models_dir)?;
     let ctx = GpuContext::new()?;
     let renderer = Renderer::new(&ctx)?;
-    let total = (cfg.scenes * cfg.images_per_scene) as u64;
+    let total = cfg.scenes as u64 * cfg.images_per_scene as u64;
     let bar = indicatif::ProgressBar::new(total).with_style(
         indicatif::ProgressStyle::with_template("synth {bar:30} {pos}/{len} images  {per_sec}  eta {eta}")
             .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
