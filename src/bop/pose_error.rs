@@ -1,9 +1,9 @@
 //! Pose errors of bop_toolkit's `pose_error.py` on the CPU in f64 (spec: bop.md §4): takes an estimated and a GT
 //! pose, the model's vertices (models_eval), its expanded symmetries and K, and gives MSSD (mm), MSPD (px), ADD,
-//! ADI (mm), re (deg), te (mm). [`ErrorModel`] holds one object's vertices, diameter, symmetry set and the
-//! nearest-neighbour grid ADI needs; its `*_gated` methods apply `eval_calc_errors.py`'s shortcuts (MSSD/ADD/ADI
-//! = +∞ when ‖t_e − t_g‖ ≥ diameter).
+//! ADI (mm), re (deg), te (mm). [`ErrorModel`] holds one object's vertices, diameter and symmetry set; its
+//! `*_gated` methods apply `eval_calc_errors.py`'s shortcuts (MSSD/ADD/ADI = +∞ when ‖t_e − t_g‖ ≥ diameter).
 
+use super::score::numpy_mean;
 use crate::geometry::Symmetries;
 use crate::io::models_info::ModelInfo;
 use crate::{Error, Intrinsics, Mesh, Pose, Result};
@@ -18,7 +18,6 @@ pub struct ErrorModel {
     pub diameter_mm: f64,
     /// The symmetry set of `Symmetries::expand(MAX_SYM_DISC_STEP)`, identity first.
     pub syms: Vec<Pose>,
-    grid: NnGrid,
 }
 
 impl ErrorModel {
@@ -37,8 +36,7 @@ impl ErrorModel {
             return Err(Error::invalid("models_info diameter", format!("{} is not a length > 0", info.diameter_mm)));
         }
         let syms = info.symmetries.try_expand(super::MAX_SYM_DISC_STEP)?;
-        let grid = NnGrid::new(&pts);
-        Ok(ErrorModel { pts_mm: pts, diameter_mm: info.diameter_mm, syms, grid })
+        Ok(ErrorModel { pts_mm: pts, diameter_mm: info.diameter_mm, syms })
     }
 
     /// From points, a diameter and declared symmetries (tests and scripting).
@@ -50,7 +48,6 @@ impl ErrorModel {
         let info = ModelInfo { diameter_mm, symmetries: symmetries.clone(), ..Default::default() };
         let mut m = Self::new(&mesh, &info)?;
         m.pts_mm = pts_mm;
-        m.grid = NnGrid::new(&m.pts_mm);
         Ok(m)
     }
 
@@ -69,12 +66,21 @@ impl ErrorModel {
         add(est, gt, &self.pts_mm)
     }
 
-    /// ADI (mm) without gating: mean over the GT-posed vertices of the distance to the nearest estimate-posed vertex.
+    /// ADI (mm) without gating: `np.mean` over the GT-posed vertices of the distance to the nearest estimate-posed
+    /// vertex, as the toolkit's cKDTree query gives it.
     pub fn adi(&self, est: &Pose, gt: &Pose) -> f64 {
-        // Rigid motions keep distances: query T_e⁻¹·T_g·x against the model-frame grid built once.
-        let rel = est.inverse().compose(gt);
-        let sum: f64 = self.pts_mm.iter().map(|p| self.grid.nearest_dist(&self.pts_mm, &rel.transform_vec(p))).sum();
-        sum / self.pts_mm.len() as f64
+        numpy_mean(&self.adi_nn_dists_mm(est, gt))
+    }
+
+    /// ADI's nearest-neighbour distances (mm), one per GT-posed vertex, exactly as `pose_error.adi` computes them:
+    /// both vertex sets are posed in the camera frame (R used as stored) and each T_g·x is matched against a grid
+    /// over the T_e·y. The grid is built per call: a pose from a file is orthonormal only to ~1e-4 (LM-O's GT), so
+    /// T_e⁻¹·T_g is not a rigid motion and a model-frame grid (built once) gave 0.0042 mm for two identical
+    /// LM-O poses instead of 0.
+    pub fn adi_nn_dists_mm(&self, est: &Pose, gt: &Pose) -> Vec<f64> {
+        let pe: Vec<Vector3<f64>> = self.pts_mm.iter().map(|p| est.transform_vec(p)).collect();
+        let grid = NnGrid::new(&pe);
+        self.pts_mm.iter().map(|p| grid.nearest_dist(&pe, &gt.transform_vec(p))).collect()
     }
 
     /// True when the centres are closer than the diameter (`spheres_overlap` of eval_calc_errors.py).
@@ -169,23 +175,28 @@ pub fn mspd(est: &Pose, gt: &Pose, k: &Intrinsics, pts_mm: &[Vector3<f64>], syms
     best
 }
 
-/// ADD: mean over the vertices of ‖T_e x − T_g x‖, mm.
+/// ADD: `np.mean` over the vertices of ‖T_e x − T_g x‖, mm.
 pub fn add(est: &Pose, gt: &Pose, pts_mm: &[Vector3<f64>]) -> f64 {
-    let s: f64 = pts_mm.iter().map(|p| (est.transform_vec(p) - gt.transform_vec(p)).norm()).sum();
-    s / pts_mm.len().max(1) as f64
+    let d: Vec<f64> = pts_mm.iter().map(|p| (est.transform_vec(p) - gt.transform_vec(p)).norm()).collect();
+    numpy_mean(&d)
 }
 
-/// ADI by brute force (O(n²)): the reference [`ErrorModel::adi`]'s grid is tested against.
-pub fn adi_brute_force(est: &Pose, gt: &Pose, pts_mm: &[Vector3<f64>]) -> f64 {
+/// ADI's nearest-neighbour distances by brute force (O(n²)): the reference [`ErrorModel::adi_nn_dists_mm`]'s grid
+/// is tested against (the same f64 arithmetic: ‖e − g‖² summed x, y, z, then √).
+pub fn adi_nn_dists_brute_force(est: &Pose, gt: &Pose, pts_mm: &[Vector3<f64>]) -> Vec<f64> {
     let pe: Vec<Vector3<f64>> = pts_mm.iter().map(|p| est.transform_vec(p)).collect();
-    let s: f64 = pts_mm
+    pts_mm
         .iter()
         .map(|p| {
             let g = gt.transform_vec(p);
             pe.iter().map(|e| (e - g).norm_squared()).fold(f64::INFINITY, f64::min).sqrt()
         })
-        .sum();
-    s / pts_mm.len().max(1) as f64
+        .collect()
+}
+
+/// ADI by brute force: `np.mean` of [`adi_nn_dists_brute_force`].
+pub fn adi_brute_force(est: &Pose, gt: &Pose, pts_mm: &[Vector3<f64>]) -> f64 {
+    numpy_mean(&adi_nn_dists_brute_force(est, gt, pts_mm))
 }
 
 /// Rotation error arccos((tr(R_e R_gᵀ) − 1) / 2) in degrees, the argument clipped to [−1, 1] (`pose_error.re`;
@@ -265,9 +276,11 @@ impl NnGrid {
         NnGrid { lo, cell_mm: cell, dims, starts: counts, order }
     }
 
-    /// Exact distance from `q` to the nearest of `pts`: shells of cells around q's (clamped) cell r = 0, 1, …,
-    /// stopping once the best distance is ≤ r·cell: a point in a cell r + 1 or more cells away along some axis is
-    /// at least r·cell away from q along that axis (also when q lies outside the grid and its cell is clamped).
+    /// Exact distance from `q` to the nearest of `pts` (the same f64 value as a brute-force scan): shells of cells
+    /// around q's (clamped) cell r = 0, 1, …, stopping once the best distance is ≤ (r − 10⁻⁶)·cell: a point in a
+    /// cell r + 1 or more cells away along some axis is more than r·cell away from q along that axis (also when q
+    /// lies outside the grid and its cell is clamped); the 10⁻⁶ cell margin covers the rounding of the cell
+    /// coordinates, so a tie at the boundary is never cut off.
     fn nearest_dist(&self, pts: &[Vector3<f64>], q: &Vector3<f64>) -> f64 {
         let rel = (q - self.lo) / self.cell_mm;
         let d = self.dims.map(|v| v as i64);
@@ -301,7 +314,7 @@ impl NnGrid {
                     }
                 }
             }
-            let bound = r as f64 * self.cell_mm;
+            let bound = (r as f64 - 1e-6).max(0.0) * self.cell_mm;
             if best_sq <= bound * bound {
                 break;
             }

@@ -2,7 +2,8 @@
 //! "step" cost): takes the test depth image, the depth renders of the model at the estimated and the GT pose, K,
 //! δ, the τ list and the diameter, and gives one error in [0, 1] per τ. The renders come from
 //! [`crate::render::Renderer`] (GPU; the runner renders the estimates and GTs of one image and object in one depth
-//! batch, [`render_distances_mm`]); the comparison runs on the CPU in f64 exactly as the toolkit's NumPy code:
+//! batch, [`render_distances_mm`]) with bop_toolkit's pixel-centre convention ([`toolkit_render_k`]); the
+//! comparison runs on the CPU in f64 exactly as the toolkit's NumPy code:
 //! distances along the ray from f32 depth (f64 arithmetic), the visibility test on f32 distance differences.
 
 use super::pose_error::overlapping_sphere_projections;
@@ -25,6 +26,15 @@ impl Default for VsdParams {
     fn default() -> Self {
         VsdParams { delta_mm: super::VSD_DELTA_MM, taus: super::VSD_TAUS.to_vec(), normalized_by_diameter: true }
     }
+}
+
+/// The K the VSD renders use: bop_toolkit's renderer (vispy, `eval_calc_errors.py`'s default: OpenGL with the
+/// `_calc_calib_proj` projection) samples pixel (u, v) at the image point (u + ½, v + ½), where posemble's renderer (OpenCV convention) samples
+/// (u, v). Rendering with the principal point shifted by −½ px, (cx − ½, cy − ½), reproduces the toolkit's depth
+/// maps; the distance maps are then computed with the unshifted K, as `depth_im_to_dist_im_fast` does. Used only
+/// for VSD; every other render keeps the OpenCV convention.
+pub fn toolkit_render_k(k: &Intrinsics) -> Intrinsics {
+    Intrinsics { cx: k.cx - 0.5, cy: k.cy - 0.5, ..*k }
 }
 
 /// Depth (mm, 0 = none) → distance from the camera centre, as `misc.depth_im_to_dist_im_fast`:
@@ -95,7 +105,8 @@ pub fn vsd_from_distances(
         .collect())
 }
 
-/// Renders `mesh` alone at `pose` and returns its distance map (f64 mm, 0 = background). A pose whose model centre
+/// Renders `mesh` alone at `pose` with bop_toolkit's pixel centres ([`toolkit_render_k`]) and returns its distance
+/// map (f64 mm, 0 = background; distances with the unshifted `k`). A pose whose model centre
 /// is behind the camera renders nothing (all zeros), as the toolkit's renderer clips it. One full
 /// [`Renderer::render`] per pose: the path before depth batches, kept as the bench's baseline.
 pub fn render_distance_mm(
@@ -111,13 +122,13 @@ pub fn render_distance_mm(
         return Ok(vec![0.0; width as usize * height as usize]);
     }
     let item = RenderItem { mesh, pose: *pose, instance_id: 1, albedo: [1.0; 3] };
-    let out = renderer.render(ctx, &[item], k, width, height, &RenderOptions::default())?;
+    let out = renderer.render(ctx, &[item], &toolkit_render_k(k), width, height, &RenderOptions::default())?;
     Ok(depth_to_distance_mm(&out.depth_mm, width, k))
 }
 
-/// Renders `mesh` alone at each of `poses` in GPU batches ([`Renderer::render_depth_batch`]) and returns their
-/// distance maps in pose order: the same maps [`render_distance_mm`] gives one pose at a time (poses behind the
-/// camera give all zeros in both).
+/// Renders `mesh` alone at each of `poses` in GPU batches ([`Renderer::render_depth_batch`], bop_toolkit's pixel
+/// centres: [`toolkit_render_k`]) and returns their distance maps in pose order: the same maps
+/// [`render_distance_mm`] gives one pose at a time (poses behind the camera give all zeros in both).
 pub fn render_distances_mm(
     ctx: &GpuContext,
     renderer: &Renderer,
@@ -127,7 +138,7 @@ pub fn render_distances_mm(
     width: u32,
     height: u32,
 ) -> Result<Vec<Vec<f64>>> {
-    let depths = renderer.render_depth_batch(ctx, mesh, poses, k, width, height)?;
+    let depths = renderer.render_depth_batch(ctx, mesh, poses, &toolkit_render_k(k), width, height)?;
     Ok(depths.iter().map(|d| depth_to_distance_mm(d, width, k)).collect())
 }
 

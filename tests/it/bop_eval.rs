@@ -332,9 +332,11 @@ fn hand_dataset(name: &str) -> (std::path::PathBuf, Vec<PoseResult>) {
     std::fs::write(models.join("models_info.json"), mi).expect("models_info");
     let scene = root.join("test/000001");
     std::fs::create_dir_all(scene.join("depth")).expect("scene dir");
-    // 320 × 240, fx = fy = 500, principal point at (160.5, 120.5): the plate at z = 1000 covers exactly 32 × 32
-    // pixels with its edges half-way between pixel centres.
-    let k = Intrinsics::new(500.0, 500.0, 160.5, 120.5).expect("K");
+    // 320 × 240, fx = fy = 500, principal point at (160, 120): the plate at z = 1000 covers exactly 32 × 32
+    // pixels with its edges half-way between pixel centres in VSD's renders, which sample pixel (u, v) at
+    // (u + ½, v + ½) as bop_toolkit's renderer does (`vsd::toolkit_render_k`): at x = 0 its edges are at image
+    // x = 144 and 176, between the samples 143.5 | 144.5 and 175.5 | 176.5, so it covers columns 144..=175.
+    let k = Intrinsics::new(500.0, 500.0, 160.0, 120.0).expect("K");
     let mut cams = BTreeMap::new();
     for im in [1, 2] {
         cams.insert(im, CameraEntry { k, depth_scale: 1.0, w2c: None, view_level: None });
@@ -382,7 +384,7 @@ fn hand_built_dataset_gives_hand_computed_recalls() {
     assert_eq!(rep.counts.valid_gts, 5);
     assert_eq!((rep.counts.evaluated, rep.counts.skipped_beyond_inst_count, rep.counts.skipped_not_target), (5, 2, 2));
     // Per-estimate errors by hand: the 16 mm shift gives MSSD 16, MSPD 8 px (×640/320 = 16 when thresholded),
-    // VSD (0 + 512) / 1280 = 0.4 at every τ (columns 305..336 vs 313..344, same depth); the 40 mm shift gives 40,
+    // VSD (0 + 512) / 1280 = 0.4 at every τ (columns 144..=175 vs 152..=183, same depth); the 40 mm shift gives 40,
     // 20 px and 1280 / 1664; the 200 mm shift is gated (MSSD = ∞, VSD = 1).
     let e1 = &rep.estimates[0].errors[0];
     assert_eq!(e1.gt_id, 0);
