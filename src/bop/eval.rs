@@ -367,13 +367,6 @@ fn dataset_image_width_px(ds: &BopDataset) -> Option<u32> {
     super::toolkit_image_width_px(&name, split.split_once('_').map(|(_, t)| t))
 }
 
-/// The width of an image of a scene (depth first, then rgb/gray), for MSPD's 640/width normalisation.
-fn image_width(scene_dir: &Path, im_id: u32) -> Result<(u32, u32)> {
-    let depth = crate::io::bop::depth_path(scene_dir, im_id);
-    let p = if depth.is_file() { depth } else { crate::io::bop::rgb_path(scene_dir, im_id)? };
-    image::image_dimensions(&p).map_err(|e| Error::parse(&p, "image header", e.to_string()))
-}
-
 /// Evaluates `results` on the dataset at `root`. `gpu` is needed when `cfg.compute_vsd`. `progress(done, total)`
 /// is called after each evaluated estimate.
 pub fn evaluate(
@@ -392,9 +385,17 @@ pub fn evaluate(
         return Err(Error::shape("VSD taus", &[10], &[cfg.vsd.taus.len()]));
     }
     let average_time_per_image_s = average_time_per_image(results)?;
-    let ds = BopDataset::open(root, &cfg.split)?;
-    let targets_path = cfg.targets_path.clone().unwrap_or_else(|| ds.targets_path.clone());
-    let targets = crate::io::bop::read_targets(&targets_path)?;
+    // The one dataset reader and its checks (duplicate targets, target scenes and images, GT vs GT info, image
+    // sizes), with the targets file of the config if given.
+    let mut ds = BopDataset::open(root, &cfg.split)?;
+    if let Some(p) = &cfg.targets_path {
+        ds = ds.with_targets(p)?;
+    }
+    let targets_path = ds.targets_path.clone();
+    let targets = ds
+        .targets
+        .clone()
+        .ok_or_else(|| Error::io(&targets_path, std::io::Error::new(std::io::ErrorKind::NotFound, "file not found")))?;
     let table_width_px = dataset_image_width_px(&ds);
 
     // Targets by image, in (scene, image) order.
@@ -495,11 +496,12 @@ pub fn evaluate(
                 *v = *v && Domain::of(i) == want;
             }
         }
+        // Both paths check the image against the dataset's size (scene_camera, camera.json or the first image).
         let (dist_test, (width, height)) = if gpu.is_some() {
             let d = scene.read_depth_mm(im_id)?;
             (depth_to_distance_mm(&d.depth_mm, d.width_px, &cam.k), d.size_px())
         } else {
-            (Vec::new(), image_width(&scene.dir, im_id)?)
+            (Vec::new(), scene.image_size_px(im_id)?)
         };
         let mut gt_dist: BTreeMap<usize, Vec<f64>> = BTreeMap::new();
         for (&obj_id, &inst_count) in objs {

@@ -107,3 +107,30 @@ pub fn fmt_num(x: f64) -> String {
         serde_json::Number::from_f64(x).map_or_else(|| "NaN".into(), |n| n.to_string())
     }
 }
+
+/// Text as Python's json writes it (`Infinity`, `-Infinity`, `NaN` literals) made standard JSON for reading
+/// back files whose non-finite numbers are not needed: each such literal outside a string becomes `null`.
+pub fn python_literals_to_null(text: &str) -> String {
+    let mut out = String::with_capacity(text.len());
+    let (mut in_str, mut escaped) = (false, false);
+    let mut rest = text;
+    while let Some(c) = rest.chars().next() {
+        if in_str {
+            match (escaped, c) {
+                (true, _) => escaped = false,
+                (false, '\\') => escaped = true,
+                (false, '"') => in_str = false,
+                _ => {}
+            }
+        } else if c == '"' {
+            in_str = true;
+        } else if let Some(lit) = ["-Infinity", "Infinity", "NaN"].iter().find(|l| rest.starts_with(**l)) {
+            out.push_str("null");
+            rest = &rest[lit.len()..];
+            continue;
+        }
+        out.push(c);
+        rest = &rest[c.len_utf8()..];
+    }
+    out
+}

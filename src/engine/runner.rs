@@ -1,19 +1,23 @@
 //! The dataset runner: streams a BOP split through an [`Engine`], image by image, and writes what other tools read
 //! — one BOP19 CSV per member and one for the ensemble mean, and a JSON-lines file with every detection's member
 //! poses, mean and standard deviations. Resumable: each finished image is appended (and flushed) to
-//! `OUT/images.jsonl`; a rerun with the same configuration skips the images already there, and a different
-//! configuration in the same folder is refused.
+//! `OUT/images.jsonl`; a rerun with the same configuration (dataset and detection paths compared canonicalised)
+//! skips the images already there, and a different configuration in the same folder is refused. On resume every
+//! line is checked: an image twice, an image that is not the run's, or a line whose detections are not what this
+//! run gives that image is an error naming the line. One run per folder at a time ([`lock`]).
 
 use super::{frame_id, Detection, Engine, ImageResult, StageTimings};
 use crate::ensemble::Representation;
 use crate::io::bop::BopDataset;
 use crate::io::detections::read_detections;
-use crate::io::results_csv::{write_results_csv, PoseResult};
 use crate::{Error, Pose, Result};
 use serde_json::{json, Value};
 use std::collections::{BTreeMap, BTreeSet};
-use std::io::{BufRead, Write};
+use std::io::Write;
 use std::path::{Path, PathBuf};
+
+mod lines;
+pub mod lock;
 
 /// Where the detections come from.
 #[derive(Clone, Debug, PartialEq)]
@@ -91,8 +95,9 @@ pub fn image_json(scene_id: u32, im_id: u32, r: &ImageResult, gt_ids: &[Option<u
     let dets: Vec<Value> = r
         .detections
         .iter()
-        .zip(gt_ids)
-        .map(|(d, gt_id)| {
+        .enumerate()
+        .map(|(i, d)| {
+            let gt_id = gt_ids.get(i).copied().flatten();
             let members_v: Vec<Value> = d
                 .members
                 .iter()
@@ -173,7 +178,9 @@ pub fn run_images(ds: &BopDataset) -> Result<Vec<(u32, u32)>> {
     Ok(set.into_iter().collect())
 }
 
-/// One image's detections with their GT instance ids (when matched).
+/// One image's detections with their GT instance ids (when matched). GT crops include instances whose
+/// `bbox_visib` has a width or height ≤ 0 (not visible): [`estimate_image`] gives those a reason instead of
+/// dropping them silently.
 pub fn image_detections(
     ds: &BopDataset,
     scene: &crate::io::bop::Scene,
@@ -181,21 +188,24 @@ pub fn image_detections(
     source: &DetectionSource,
     file_dets: &BTreeMap<(u32, u32), Vec<crate::io::detections::Detection>>,
 ) -> Result<(Vec<Detection>, Vec<Option<usize>>)> {
-    let gt = scene.gt.as_ref().and_then(|g| g.get(&im_id));
-    let info = scene.gt_info.as_ref().and_then(|g| g.get(&im_id));
+    let gt_info = scene.gt_with_info(im_id)?;
     let mut dets = Vec::new();
     let mut ids = Vec::new();
     match source {
         DetectionSource::GtCrops => {
-            let (Some(gt), Some(info)) = (gt, info) else {
+            let Some((gt, info)) = gt_info else {
                 return Err(Error::invalid(
                     format!("scene {} image {im_id}", scene.scene_id),
-                    "--gt-crops needs scene_gt.json and scene_gt_info.json",
+                    format!(
+                        "--gt-crops needs this image in {} and {}",
+                        scene.gt_path().display(),
+                        scene.gt_info_path().display()
+                    ),
                 ));
             };
             let wanted: BTreeSet<u32> = ds.targets_for_image(scene.scene_id, im_id).iter().map(|t| t.obj_id).collect();
             for (gt_id, (g, i)) in gt.iter().zip(info).enumerate() {
-                if !(wanted.is_empty() || wanted.contains(&g.obj_id)) || i.bbox_visib[2] <= 0 || i.bbox_visib[3] <= 0 {
+                if !(wanted.is_empty() || wanted.contains(&g.obj_id)) {
                     continue;
                 }
                 let b = i.bbox_visib.map(|x| x as f64);
@@ -206,7 +216,7 @@ pub fn image_detections(
         DetectionSource::File(_) => {
             for d in file_dets.get(&(scene.scene_id, im_id)).into_iter().flatten() {
                 let mut best: Option<(usize, f64)> = None;
-                if let (Some(gt), Some(info)) = (gt, info) {
+                if let Some((gt, info)) = gt_info {
                     for (gt_id, (g, i)) in gt.iter().zip(info).enumerate() {
                         if g.obj_id != d.obj_id {
                             continue;
@@ -218,13 +228,65 @@ pub fn image_detections(
                         }
                     }
                 }
-                let gt_pose = best.and_then(|(g, _)| gt.map(|l| l[g].pose));
+                let gt_pose = best.and_then(|(g, _)| gt_info.and_then(|(l, _)| l.get(g)).map(|e| e.pose));
                 dets.push(Detection { obj_id: d.obj_id, bbox_xywh_px: d.bbox_px, score: d.score, gt_pose });
                 ids.push(best.map(|b| b.0));
             }
         }
     }
     Ok((dets, ids))
+}
+
+/// Why a detection's box cannot be cropped before it reaches the engine (non-finite numbers, or a width or height
+/// ≤ 0, e.g. the `bbox_visib` [-1, -1, -1, -1] of an instance that is not visible); None for a usable box.
+pub fn degenerate_box_reason(d: &Detection) -> Option<String> {
+    let b = d.bbox_xywh_px;
+    if b.iter().any(|x| !x.is_finite()) {
+        return Some(format!("the box [x, y, w, h] = {b:?} px has a non-finite number: nothing to crop"));
+    }
+    if b[2] <= 0.0 || b[3] <= 0.0 {
+        return Some(format!(
+            "the box [x, y, w, h] = {b:?} px has a width or height <= 0 (for a GT crop: the instance is not \
+             visible): nothing to crop"
+        ));
+    }
+    None
+}
+
+/// [`Engine::estimate_frame`] on the detections with a usable box; each detection with a degenerate box
+/// ([`degenerate_box_reason`]) gets a result with that reason, in its place. Every command that runs dataset
+/// detections goes through here.
+pub fn estimate_image(
+    engine: &Engine,
+    frame: u64,
+    rgb: &image::RgbImage,
+    k: &crate::Intrinsics,
+    dets: &[Detection],
+    depth: Option<&crate::io::bop::DepthImage>,
+) -> Result<ImageResult> {
+    let reasons: Vec<Option<String>> = dets.iter().map(degenerate_box_reason).collect();
+    let usable: Vec<Detection> = dets.iter().zip(&reasons).filter(|(_, r)| r.is_none()).map(|(d, _)| *d).collect();
+    let mut r = engine.estimate_frame(frame, rgb, k, &usable, depth)?;
+    if usable.len() == dets.len() {
+        return Ok(r);
+    }
+    let mut ran = std::mem::take(&mut r.detections).into_iter();
+    for (d, reason) in dets.iter().zip(reasons) {
+        let res = match reason {
+            None => ran.next().ok_or_else(|| Error::invalid("engine", "fewer results than detections"))?,
+            Some(reason) => super::DetectionResult {
+                detection: *d,
+                crop: None,
+                members: Vec::new(),
+                member_poses: Vec::new(),
+                ensemble: None,
+                reason: Some(reason),
+                debug: None,
+            },
+        };
+        r.detections.push(res);
+    }
+    Ok(r)
 }
 
 /// The detections file of `source` grouped by (scene, image); empty for GT crops.
@@ -240,44 +302,85 @@ pub fn detections_by_image(
     Ok(m)
 }
 
-/// Reads the finished images of an earlier run (a truncated last line from an interruption is dropped).
-fn read_done(path: &Path) -> Result<Vec<Value>> {
-    if !path.is_file() {
-        return Ok(Vec::new());
-    }
-    let f = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
-    let mut out = Vec::new();
-    for line in std::io::BufReader::new(f).lines() {
-        let line = line.map_err(|e| Error::io(path, e))?;
-        if line.trim().is_empty() {
-            continue;
+/// `path` made absolute and free of `..` and links when it exists (so that `./ds` and `/abs/ds` are one
+/// configuration), else as given.
+fn canonical(path: &Path) -> PathBuf {
+    std::fs::canonicalize(path).unwrap_or_else(|_| path.to_path_buf())
+}
+
+/// The configuration a rerun in the same folder must match (paths canonical).
+fn run_fingerprint(cfg: &RunConfig) -> Value {
+    let det = match &cfg.detections {
+        DetectionSource::GtCrops => DetectionSource::GtCrops,
+        DetectionSource::File(p) => DetectionSource::File(canonical(p)),
+    };
+    json!({
+        "dataset": canonical(&cfg.dataset), "split": cfg.split, "detections": format!("{det:?}"),
+        "use_depth": cfg.use_depth, "engine": cfg.fingerprint,
+    })
+}
+
+/// Checks the lines of an earlier run against this run: no image twice, every image one of the run's (`all`,
+/// before `max_images`), and each line's detections (count and objects, in order) what this run gives the image.
+fn check_resumed(
+    path: &Path,
+    lines: &[lines::ImageLine],
+    all: &BTreeSet<(u32, u32)>,
+    expected: &mut dyn FnMut(u32, u32) -> Result<Vec<u32>>,
+) -> Result<()> {
+    let mut first: BTreeMap<(u32, u32), usize> = BTreeMap::new();
+    for l in lines {
+        let key = (l.scene_id, l.im_id);
+        let at = |msg: String| Error::parse(path, format!("line {}", l.line_no), msg);
+        if let Some(j) = first.insert(key, l.line_no) {
+            return Err(at(format!(
+                "scene {} image {} is also on line {j}: a run writes each image once",
+                key.0, key.1
+            )));
         }
-        match serde_json::from_str::<Value>(&line) {
-            Ok(v) => out.push(v),
-            Err(_) => break,
+        if !all.contains(&key) {
+            return Err(at(format!(
+                "scene {} image {} is not an image of this run (the targets, or the split's images)",
+                key.0, key.1
+            )));
+        }
+        let want = expected(key.0, key.1)?;
+        let got: Vec<u32> = l.dets.iter().map(|d| d.obj_id).collect();
+        if got != want {
+            return Err(at(format!(
+                "scene {} image {} has {} detections (objects {got:?}) but this run gives it {} (objects {want:?}): \
+                 delete the line (or the folder) to rerun the image",
+                key.0,
+                key.1,
+                got.len(),
+                want.len()
+            )));
         }
     }
-    Ok(out)
+    Ok(())
 }
 
 /// Runs the engine over the dataset. `progress(images_done, images_total, detections_done)` after each image.
+/// Holds the folder's lock ([`lock`]) while it runs.
 pub fn run_dataset(
     engine: &Engine,
     cfg: &RunConfig,
     mut progress: impl FnMut(usize, usize, usize),
 ) -> Result<RunSummary> {
     let ds = BopDataset::open(&cfg.dataset, &cfg.split)?;
-    let mut images = run_images(&ds)?;
+    let objs = engine.object_ids();
+    ds.check_target_models(|o| objs.contains(&o), &format!("the engine's objects {objs:?}"))?;
+    let all_images = run_images(&ds)?;
+    let all: BTreeSet<(u32, u32)> = all_images.iter().copied().collect();
+    let mut images = all_images;
     if let Some(n) = cfg.max_images {
         images.truncate(n);
     }
     std::fs::create_dir_all(&cfg.out).map_err(|e| Error::io(&cfg.out, e))?;
+    let _lock = lock::take(&cfg.out)?;
     let run_json = cfg.out.join("run.json");
     let jsonl = cfg.out.join("images.jsonl");
-    let fingerprint = json!({
-        "dataset": cfg.dataset, "split": cfg.split, "detections": format!("{:?}", cfg.detections),
-        "use_depth": cfg.use_depth, "engine": cfg.fingerprint,
-    });
+    let fingerprint = run_fingerprint(cfg);
     if run_json.is_file() {
         let old: Value =
             serde_json::from_str(&std::fs::read_to_string(&run_json).map_err(|e| Error::io(&run_json, e))?)
@@ -292,34 +395,37 @@ pub fn run_dataset(
         let _ = std::fs::remove_file(&jsonl);
         std::fs::write(&run_json, fingerprint.to_string()).map_err(|e| Error::io(&run_json, e))?;
     }
-    let mut done = read_done(&jsonl)?;
+    let members = engine.members();
+    let file_dets = detections_by_image(&cfg.detections)?;
+    let mut scenes: BTreeMap<u32, crate::io::bop::Scene> = BTreeMap::new();
+    let mut done = lines::read_lines(&jsonl, members)?;
+    check_resumed(&jsonl, &done, &all, &mut |scene_id, im_id| {
+        if let std::collections::btree_map::Entry::Vacant(e) = scenes.entry(scene_id) {
+            e.insert(ds.scene(scene_id)?);
+        }
+        let scene = &scenes[&scene_id];
+        Ok(image_detections(&ds, scene, im_id, &cfg.detections, &file_dets)?.0.iter().map(|d| d.obj_id).collect())
+    })?;
     // Rewrite the finished lines (drops a truncated tail), then append.
     {
         let mut f = std::fs::File::create(&jsonl).map_err(|e| Error::io(&jsonl, e))?;
-        for v in &done {
-            writeln!(f, "{v}").map_err(|e| Error::io(&jsonl, e))?;
+        for (i, l) in done.iter_mut().enumerate() {
+            writeln!(f, "{}", l.value).map_err(|e| Error::io(&jsonl, e))?;
+            l.line_no = i + 1;
         }
     }
-    let done_keys: BTreeSet<(u64, u64)> =
-        done.iter().filter_map(|v| Some((v.get("scene_id")?.as_u64()?, v.get("im_id")?.as_u64()?))).collect();
-    let images_resumed = images.iter().filter(|(s, i)| done_keys.contains(&(*s as u64, *i as u64))).count();
-    let file_dets = detections_by_image(&cfg.detections)?;
+    let done_keys: BTreeSet<(u32, u32)> = done.iter().map(|l| (l.scene_id, l.im_id)).collect();
+    let wanted: BTreeSet<(u32, u32)> = images.iter().copied().collect();
+    let images_resumed = images.iter().filter(|k| done_keys.contains(k)).count();
     let mut out = std::fs::OpenOptions::new().append(true).open(&jsonl).map_err(|e| Error::io(&jsonl, e))?;
     let mut timings = StageTimings::default();
-    let mut scenes: BTreeMap<u32, crate::io::bop::Scene> = BTreeMap::new();
     let mut n_done = images_resumed;
-    let mut dets_done: usize = done
-        .iter()
-        .filter(|v| {
-            let k = (v["scene_id"].as_u64().unwrap_or(0), v["im_id"].as_u64().unwrap_or(0));
-            images.iter().any(|&(s, i)| (s as u64, i as u64) == k)
-        })
-        .map(|v| v["detections"].as_array().map_or(0, Vec::len))
-        .sum();
+    let mut dets_done: usize =
+        done.iter().filter(|l| wanted.contains(&(l.scene_id, l.im_id))).map(|l| l.dets.len()).sum();
     progress(n_done, images.len(), dets_done);
     let mut run_now = 0;
     for &(scene_id, im_id) in &images {
-        if done_keys.contains(&(scene_id as u64, im_id as u64)) {
+        if done_keys.contains(&(scene_id, im_id)) {
             continue;
         }
         if let std::collections::btree_map::Entry::Vacant(e) = scenes.entry(scene_id) {
@@ -334,23 +440,19 @@ pub fn run_dataset(
             None
         };
         let (dets, gt_ids) = image_detections(&ds, scene, im_id, &cfg.detections, &file_dets)?;
-        let r = engine.estimate_frame(frame_id(scene_id, im_id), &rgb, &cam.k, &dets, depth.as_ref())?;
+        let r = estimate_image(engine, frame_id(scene_id, im_id), &rgb, &cam.k, &dets, depth.as_ref())?;
         timings.accumulate(&r.timings);
-        let line = image_json(scene_id, im_id, &r, &gt_ids, engine.members());
+        let line = image_json(scene_id, im_id, &r, &gt_ids, members);
         writeln!(out, "{line}").map_err(|e| Error::io(&jsonl, e))?;
         out.flush().map_err(|e| Error::io(&jsonl, e))?;
-        done.push(line);
+        done.push(lines::parse_line(&jsonl, done.len() + 1, line, members)?);
         n_done += 1;
         run_now += 1;
         dets_done += dets.len();
         progress(n_done, images.len(), dets_done);
     }
-    let wanted: BTreeSet<(u64, u64)> = images.iter().map(|&(s, i)| (s as u64, i as u64)).collect();
-    let done: Vec<&Value> = done
-        .iter()
-        .filter(|v| wanted.contains(&(v["scene_id"].as_u64().unwrap_or(0), v["im_id"].as_u64().unwrap_or(0))))
-        .collect();
-    let (member_csvs, ensemble_csv, n_dets, n_mean) = write_csvs(&cfg.out, &jsonl, &done, engine.members())?;
+    let done: Vec<&lines::ImageLine> = done.iter().filter(|l| wanted.contains(&(l.scene_id, l.im_id))).collect();
+    let (member_csvs, ensemble_csv, n_dets, n_mean) = lines::write_csvs(&cfg.out, &done, members)?;
     Ok(RunSummary {
         images: images.len(),
         images_resumed,
@@ -362,48 +464,4 @@ pub fn run_dataset(
         timings,
         images_run_now: run_now,
     })
-}
-
-/// Writes OUT/members/member_NN.csv and OUT/ensemble_mean.csv from the JSON lines.
-fn write_csvs(
-    out: &Path,
-    src: &Path,
-    done: &[&Value],
-    members: usize,
-) -> Result<(Vec<PathBuf>, PathBuf, usize, usize)> {
-    let mut per_member: Vec<Vec<PoseResult>> = vec![Vec::new(); members];
-    let mut mean = Vec::new();
-    let (mut n_dets, mut n_mean) = (0, 0);
-    for v in done {
-        let (scene_id, im_id) = (v["scene_id"].as_u64().unwrap_or(0) as u32, v["im_id"].as_u64().unwrap_or(0) as u32);
-        let time_s = v["time_s"].as_f64().unwrap_or(-1.0);
-        for d in v["detections"].as_array().into_iter().flatten() {
-            n_dets += 1;
-            let obj_id = d["obj_id"].as_u64().unwrap_or(0) as u32;
-            for m in d["members"].as_array().into_iter().flatten() {
-                let (Some(mi), Some(score)) = (m["member"].as_u64(), m["score"].as_f64()) else { continue };
-                if m["pose"].is_null() || mi as usize >= members {
-                    continue;
-                }
-                let pose = pose_from_json(&m["pose"], src, "members[].pose")?;
-                per_member[mi as usize].push(PoseResult { scene_id, im_id, obj_id, score, pose, time_s });
-            }
-            if let (Some(e), Some(score)) = (d["ensemble"].as_object(), d["score"].as_f64()) {
-                let pose = pose_from_json(&e["mean_pose"], src, "ensemble.mean_pose")?;
-                mean.push(PoseResult { scene_id, im_id, obj_id, score, pose, time_s });
-                n_mean += 1;
-            }
-        }
-    }
-    let dir = out.join("members");
-    std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
-    let mut paths = Vec::new();
-    for (m, rows) in per_member.iter().enumerate() {
-        let p = dir.join(format!("member_{m:02}.csv"));
-        write_results_csv(&p, rows)?;
-        paths.push(p);
-    }
-    let e = out.join("ensemble_mean.csv");
-    write_results_csv(&e, &mean)?;
-    Ok((paths, e, n_dets, n_mean))
 }

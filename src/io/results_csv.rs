@@ -3,7 +3,8 @@
 //! Takes/gives lines `scene_id,im_id,obj_id,score,R,t,time`: R is 9 space-separated floats (row-major), t is 3
 //! space-separated floats in mm, time is seconds for the whole image (−1 when unknown). The header line is
 //! optional when reading and always written. Reading is strict: every error names the file, the line (1-based)
-//! and the field. R is checked to be a rotation (within
+//! and the field; numbers must be finite, |t| ≤ [`MAX_ABS_T_MM`], time ≤ [`MAX_TIME_S`], |score| ≤
+//! [`MAX_ABS_SCORE`]. R is checked to be a rotation (within
 //! [`crate::io::bop::FILE_R_ORTHONORMAL_TOL`]). Writing uses Rust's
 //! shortest round-trip float formatting, so read(write(x)) == x bit for bit. [`check_times`] applies the BOP
 //! rule that all lines of one image carry the same time (within 0.001 s).
@@ -18,6 +19,17 @@ pub const HEADER: &str = "scene_id,im_id,obj_id,score,R,t,time";
 
 /// Largest time difference between lines of one image that BOP accepts, seconds.
 pub const TIME_TOLERANCE_S: f64 = 0.001;
+
+/// Largest |t| component accepted, mm (1000 km): far beyond any camera's range, small enough that squared
+/// distances in the pose errors stay finite.
+pub const MAX_ABS_T_MM: f64 = 1e9;
+
+/// Largest time accepted, seconds (about 31 years): the per-image mean of the evaluation stays finite.
+/// Negative times mean "unknown" (BOP writes −1) and are kept as they are.
+pub const MAX_TIME_S: f64 = 1e9;
+
+/// Largest |score| accepted: scores are only ranked, but a mean of them must stay finite.
+pub const MAX_ABS_SCORE: f64 = 1e300;
 
 /// One pose estimate: what the evaluation scores.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -96,15 +108,38 @@ pub fn parse_results_csv(path: impl AsRef<Path>, text: &str) -> Result<Vec<PoseR
         };
         let r = parse_floats(path, line_no, "R", fields[4], 9)?;
         let t = parse_floats(path, line_no, "t", fields[5], 3)?;
+        if let Some(x) = t.iter().find(|x| x.abs() > MAX_ABS_T_MM) {
+            return Err(Error::parse(
+                path,
+                format!("line {line_no}, field \"t\""),
+                format!("{x} mm is beyond the limit of ±{MAX_ABS_T_MM:e} mm"),
+            ));
+        }
+        let score = one("score", fields[3])?;
+        if score.abs() > MAX_ABS_SCORE {
+            return Err(Error::parse(
+                path,
+                format!("line {line_no}, field \"score\""),
+                format!("{score} is beyond the limit of ±{MAX_ABS_SCORE:e}"),
+            ));
+        }
+        let time_s = one("time", fields[6])?;
+        if time_s > MAX_TIME_S {
+            return Err(Error::parse(
+                path,
+                format!("line {line_no}, field \"time\""),
+                format!("{time_s} s is beyond the limit of {MAX_TIME_S:e} s"),
+            ));
+        }
         let pose = Pose::from_bop(&r, &t)
             .map_err(|e| Error::parse(path, format!("line {line_no}, field \"R\""), e.to_string()))?;
         out.push(PoseResult {
             scene_id: parse_id(path, line_no, "scene_id", fields[0])?,
             im_id: parse_id(path, line_no, "im_id", fields[1])?,
             obj_id: parse_id(path, line_no, "obj_id", fields[2])?,
-            score: one("score", fields[3])?,
+            score,
             pose,
-            time_s: one("time", fields[6])?,
+            time_s,
         });
     }
     Ok(out)

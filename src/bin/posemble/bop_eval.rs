@@ -229,12 +229,22 @@ fn rel(base: &Path, p: &str) -> PathBuf {
 }
 
 /// `pose-error`: per case mssd, mspd, vsd (10 values, τ order of bop.md), add, adi, re_deg, te; gating as the
-/// eval script. Relative paths are relative to the cases file. `depth: null` means an image without depth
+/// eval script. The cases file is a list of cases or `{"cases": [...]}` (output fields ignored). Relative paths
+/// are relative to the cases file. `depth: null` means an image without depth
 /// (bop19 counts missing depth as visible).
 pub fn pose_error(cases_path: &Path, out: &Path) -> Result<Value> {
     let text = std::fs::read_to_string(cases_path).map_err(|e| Error::io(cases_path, e))?;
-    let v: Value = serde_json::from_str(&text).map_err(|e| Error::parse(cases_path, "JSON", e.to_string()))?;
-    let cases = v.as_array().ok_or_else(|| Error::parse(cases_path, "top level", "expected a list of cases"))?;
+    // A bare list of cases, or `{"cases": [...]}` — the shape this command writes, so its own output (with
+    // "vsd_taus" and each case's errors, `Infinity` included) reads back: output fields are ignored.
+    let v: Value = serde_json::from_str(&posemble::bop::json::python_literals_to_null(&text))
+        .map_err(|e| Error::parse(cases_path, "JSON", e.to_string()))?;
+    let cases = match &v {
+        Value::Array(a) => a,
+        Value::Object(o) => o.get("cases").and_then(Value::as_array).ok_or_else(|| {
+            Error::parse(cases_path, "field \"cases\"", "expected a list of cases (the top level is an object)")
+        })?,
+        _ => return Err(Error::parse(cases_path, "top level", "expected a list of cases or {\"cases\": [...]}").into()),
+    };
     let mut gpu: Option<(GpuContext, Renderer)> = None;
     let mut models: BTreeMap<(PathBuf, PathBuf, u32), (ErrorModel, posemble::Mesh)> = BTreeMap::new();
     let mut out_cases = Vec::new();
