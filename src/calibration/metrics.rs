@@ -14,10 +14,10 @@
 
 use super::reliability::{reliability_diagram, ProportionType};
 use super::ucs::ucs;
-use super::{linspace, linspace01, std_normal_cdf, std_normal_pdf, std_normal_ppf, validate_inputs};
+use super::{linspace, linspace01, stable, std_normal_cdf, std_normal_pdf, std_normal_ppf, validate_inputs};
 use crate::{Error, Result};
 use serde::Serialize;
-use std::f64::consts::PI;
+use std::f64::consts::{FRAC_1_SQRT_2, PI};
 
 /// Options of [`all_metrics`], defaulting to the toolbox's and the paper's values.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -65,15 +65,24 @@ pub struct ToolboxMetrics {
     pub kuleshov_cal: f64,
 }
 
+/// Most expected proportions of the calibration errors: 10⁶ levels, 1e-6 apart (10⁴× the toolbox's default 100);
+/// more only moves RMSCE / MACE / miscalibration area closer to their continuum limits, by O(1/bins). Costs two
+/// f64 vectors (16 MB) and one binary search per level and metric.
+pub const MAX_BINS: usize = 1_000_000;
+
 fn check_bins(num_bins: usize) -> Result<()> {
     if num_bins < 2 {
         return Err(Error::invalid("bins", format!("need at least 2 expected proportions, got {num_bins}")));
+    }
+    if num_bins > MAX_BINS {
+        return Err(Error::invalid("bins", format!("at most {MAX_BINS} expected proportions, got {num_bins}")));
     }
     Ok(())
 }
 
 fn sorted_normalised_residuals(y_pred: &[f64], y_std: &[f64], y_true: &[f64]) -> Vec<f64> {
-    let mut z: Vec<f64> = (0..y_pred.len()).map(|i| (y_pred[i] - y_true[i]) / y_std[i]).collect();
+    let mut z: Vec<f64> =
+        (0..y_pred.len()).map(|i| stable::residual_over_std(y_pred[i], y_std[i], y_true[i])).collect();
     z.sort_by(f64::total_cmp);
     z
 }
@@ -146,8 +155,12 @@ pub fn miscalibration_area(
     let exp = linspace01(num_bins);
     let n = y_pred.len() as f64;
     let mut m: Vec<f64> = match prop_type {
-        ProportionType::Interval => (0..y_pred.len()).map(|i| (y_pred[i] - y_true[i]).abs() / y_std[i]).collect(),
-        ProportionType::Quantile => (0..y_pred.len()).map(|i| (y_pred[i] - y_true[i]) / y_std[i]).collect(),
+        ProportionType::Interval => {
+            (0..y_pred.len()).map(|i| stable::residual_over_std(y_pred[i], y_std[i], y_true[i]).abs()).collect()
+        }
+        ProportionType::Quantile => {
+            (0..y_pred.len()).map(|i| stable::residual_over_std(y_pred[i], y_std[i], y_true[i])).collect()
+        }
     };
     m.sort_by(f64::total_cmp);
     let obs: Vec<f64> = exp
@@ -193,40 +206,67 @@ pub fn trapezoid_area(xl: f64, al: f64, bl: f64, xr: f64, ar: f64, br: f64) -> f
     }
 }
 
-/// The toolbox's `sharpness`: √mean(σ²). Errors on an empty set, non-finite or σ ≤ 0.
+/// The toolbox's `sharpness`: √mean(σ²), without overflow or underflow of σ² ([`stable::root_mean_square`]).
+/// Errors on an empty set, non-finite or σ ≤ 0.
 pub fn sharpness(y_std: &[f64]) -> Result<f64> {
     validate_inputs("sharpness", y_std, y_std, y_std)?;
-    Ok((y_std.iter().map(|s| s * s).sum::<f64>() / y_std.len() as f64).sqrt())
+    Ok(stable::root_mean_square(y_std))
 }
 
-/// The toolbox's `nll_gaussian` (scaled): mean of ½ln(2π) + ln σ + ½(r/σ)².
+/// One row's Gaussian NLL ½ln(2π) + ln σ + ½z², z = (μ − y)/σ, with ½z² as (z/√2)² where ½·z·z overflows.
+fn nll_term(mu: f64, sigma: f64, y: f64) -> f64 {
+    let z = stable::residual_over_std(mu, sigma, y);
+    let mut half_z2 = 0.5 * z * z;
+    if !half_z2.is_finite() {
+        let h = z * FRAC_1_SQRT_2;
+        half_z2 = h * h;
+    }
+    0.5 * (2.0 * PI).ln() + sigma.ln() + half_z2
+}
+
+/// The toolbox's `nll_gaussian` (scaled): mean of ½ln(2π) + ln σ + ½(r/σ)². Errors (naming the row with the
+/// largest term) when the mean is beyond f64, e.g. r/σ ≈ 1e300.
 pub fn nll_gaussian(y_pred: &[f64], y_std: &[f64], y_true: &[f64]) -> Result<f64> {
-    validate_inputs("nll", y_pred, y_std, y_true)?;
-    let c = 0.5 * (2.0 * PI).ln();
-    let s: f64 = (0..y_pred.len())
-        .map(|i| {
-            let z = (y_pred[i] - y_true[i]) / y_std[i];
-            c + y_std[i].ln() + 0.5 * z * z
-        })
-        .sum();
-    Ok(s / y_pred.len() as f64)
+    nll_gaussian_rows(y_pred, y_std, y_true, &stable::default_row_name(y_pred, y_std, y_true))
 }
 
-/// The toolbox's `crps_gaussian` (scaled), the closed form of Gneiting et al. 2005.
-pub fn crps_gaussian(y_pred: &[f64], y_std: &[f64], y_true: &[f64]) -> Result<f64> {
-    validate_inputs("crps", y_pred, y_std, y_true)?;
+fn nll_gaussian_rows(y_pred: &[f64], y_std: &[f64], y_true: &[f64], row: &dyn Fn(usize) -> String) -> Result<f64> {
+    validate_inputs("nll", y_pred, y_std, y_true)?;
+    let term = |i: usize| nll_term(y_pred[i], y_std[i], y_true[i]);
+    stable::representable("nll", stable::mean_by(y_pred.len(), term), y_pred.len(), term, row)
+}
+
+/// |z| beyond which Φ(z) rounds to 0 or 1 and φ(z) underflows: there the CRPS is |y − μ| − σ/√π to f64 precision.
+const CRPS_TAIL_Z: f64 = 40.0;
+
+/// One row's closed-form CRPS σ·(z(2Φ(z) − 1) + 2φ(z) − 1/√π), z = (y − μ)/σ; in the tails (|z| > 40, z
+/// possibly beyond f64) the equal |y − μ| − σ/√π.
+fn crps_term(mu: f64, sigma: f64, y: f64) -> f64 {
     let inv_sqrt_pi = 1.0 / PI.sqrt();
-    let s: f64 = (0..y_pred.len())
-        .map(|i| {
-            let z = (y_true[i] - y_pred[i]) / y_std[i];
-            y_std[i] * (z * (2.0 * std_normal_cdf(z) - 1.0) + 2.0 * std_normal_pdf(z) - inv_sqrt_pi)
-        })
-        .sum();
-    Ok(s / y_pred.len() as f64)
+    let z = -stable::residual_over_std(mu, sigma, y);
+    if z.abs() > CRPS_TAIL_Z {
+        (y - mu).abs() - sigma * inv_sqrt_pi
+    } else {
+        sigma * (z * (2.0 * std_normal_cdf(z) - 1.0) + 2.0 * std_normal_pdf(z) - inv_sqrt_pi)
+    }
+}
+
+/// The toolbox's `crps_gaussian` (scaled), the closed form of Gneiting et al. 2005 (overflow-safe: see
+/// [`stable`]; errors when the mean is beyond f64).
+pub fn crps_gaussian(y_pred: &[f64], y_std: &[f64], y_true: &[f64]) -> Result<f64> {
+    crps_gaussian_rows(y_pred, y_std, y_true, &stable::default_row_name(y_pred, y_std, y_true))
+}
+
+fn crps_gaussian_rows(y_pred: &[f64], y_std: &[f64], y_true: &[f64], row: &dyn Fn(usize) -> String) -> Result<f64> {
+    validate_inputs("crps", y_pred, y_std, y_true)?;
+    let n = y_pred.len();
+    let v = stable::rescaled(|k| stable::mean_by(n, |i| crps_term(y_pred[i] * k, y_std[i] * k, y_true[i] * k)));
+    let term = |i: usize| stable::rescaled(|k| crps_term(y_pred[i] * k, y_std[i] * k, y_true[i] * k));
+    stable::representable("crps", v, n, term, row)
 }
 
 /// The toolbox's `check_score` (scaled) at `resolution` quantiles linspace(start_q, end_q) (toolbox: 0.01,
-/// 0.99, 99).
+/// 0.99, 99). Overflow-safe ([`stable::rescaled`]); errors when the score is beyond f64.
 pub fn check_score_with(
     y_pred: &[f64],
     y_std: &[f64],
@@ -235,27 +275,35 @@ pub fn check_score_with(
     end_q: f64,
     resolution: usize,
 ) -> Result<f64> {
+    let row = stable::default_row_name(y_pred, y_std, y_true);
+    check_score_rows(y_pred, y_std, y_true, start_q, end_q, resolution, &row)
+}
+
+fn check_score_rows(
+    y_pred: &[f64],
+    y_std: &[f64],
+    y_true: &[f64],
+    start_q: f64,
+    end_q: f64,
+    resolution: usize,
+    row: &dyn Fn(usize) -> String,
+) -> Result<f64> {
     validate_inputs("check", y_pred, y_std, y_true)?;
     if resolution == 0 {
         return Err(Error::invalid("check resolution", "must be ≥ 1"));
     }
-    let n = y_pred.len() as f64;
+    let n = y_pred.len();
     let qs = linspace(start_q, end_q, resolution);
-    let total: f64 = qs
-        .iter()
-        .map(|&q| {
-            let k = std_normal_ppf(q);
-            (0..y_pred.len())
-                .map(|i| {
-                    let diff = (y_pred[i] + y_std[i] * k) - y_true[i];
-                    let mask = if diff >= 0.0 { 1.0 } else { 0.0 } - q;
-                    mask * diff
-                })
-                .sum::<f64>()
-                / n
-        })
-        .sum();
-    Ok(total / qs.len() as f64)
+    let ks: Vec<f64> = qs.iter().map(|&q| std_normal_ppf(q)).collect();
+    let term = |i: usize, j: usize, scale: f64| {
+        let diff = (y_pred[i] * scale + y_std[i] * scale * ks[j]) - y_true[i] * scale;
+        let mask = if diff >= 0.0 { 1.0 } else { 0.0 } - qs[j];
+        mask * diff
+    };
+    let score =
+        |scale: f64| (0..qs.len()).map(|j| stable::mean_by(n, |i| term(i, j, scale))).sum::<f64>() / qs.len() as f64;
+    let row_score = |i: usize| stable::rescaled(|k| (0..qs.len()).map(|j| term(i, j, k)).sum::<f64>());
+    stable::representable("check", stable::rescaled(score), n, row_score, row)
 }
 
 /// [`check_score_with`] at the toolbox's defaults (0.01, 0.99, 99).
@@ -264,7 +312,7 @@ pub fn check_score(y_pred: &[f64], y_std: &[f64], y_true: &[f64]) -> Result<f64>
 }
 
 /// The toolbox's `interval_score` (scaled) over central intervals p ∈ linspace(start_p, end_p, resolution)
-/// (toolbox: 0.01, 0.99, 99).
+/// (toolbox: 0.01, 0.99, 99). Overflow-safe ([`stable::rescaled`]); errors when the score is beyond f64.
 pub fn interval_score_with(
     y_pred: &[f64],
     y_std: &[f64],
@@ -273,29 +321,39 @@ pub fn interval_score_with(
     end_p: f64,
     resolution: usize,
 ) -> Result<f64> {
+    let row = stable::default_row_name(y_pred, y_std, y_true);
+    interval_score_rows(y_pred, y_std, y_true, start_p, end_p, resolution, &row)
+}
+
+fn interval_score_rows(
+    y_pred: &[f64],
+    y_std: &[f64],
+    y_true: &[f64],
+    start_p: f64,
+    end_p: f64,
+    resolution: usize,
+    row: &dyn Fn(usize) -> String,
+) -> Result<f64> {
     validate_inputs("interval", y_pred, y_std, y_true)?;
     if resolution == 0 {
         return Err(Error::invalid("interval resolution", "must be ≥ 1"));
     }
-    let n = y_pred.len() as f64;
+    let n = y_pred.len();
     let ps = linspace(start_p, end_p, resolution);
-    let total: f64 = ps
-        .iter()
-        .map(|&p| {
-            let (kl, ku) = (std_normal_ppf(0.5 - p / 2.0), std_normal_ppf(0.5 + p / 2.0));
-            let w = 2.0 / (1.0 - p);
-            (0..y_pred.len())
-                .map(|i| {
-                    let (l, u, y) = (y_pred[i] + y_std[i] * kl, y_pred[i] + y_std[i] * ku, y_true[i]);
-                    let below = if l - y > 0.0 { 1.0 } else { 0.0 };
-                    let above = if y - u > 0.0 { 1.0 } else { 0.0 };
-                    (u - l) + w * (l - y) * below + w * (y - u) * above
-                })
-                .sum::<f64>()
-                / n
-        })
-        .sum();
-    Ok(total / ps.len() as f64)
+    let ks: Vec<(f64, f64, f64)> =
+        ps.iter().map(|&p| (std_normal_ppf(0.5 - p / 2.0), std_normal_ppf(0.5 + p / 2.0), 2.0 / (1.0 - p))).collect();
+    let term = |i: usize, j: usize, scale: f64| {
+        let (kl, ku, w) = ks[j];
+        let (mu, sd, y) = (y_pred[i] * scale, y_std[i] * scale, y_true[i] * scale);
+        let (l, u) = (mu + sd * kl, mu + sd * ku);
+        let below = if l - y > 0.0 { 1.0 } else { 0.0 };
+        let above = if y - u > 0.0 { 1.0 } else { 0.0 };
+        (u - l) + w * (l - y) * below + w * (y - u) * above
+    };
+    let score =
+        |scale: f64| (0..ps.len()).map(|j| stable::mean_by(n, |i| term(i, j, scale))).sum::<f64>() / ps.len() as f64;
+    let row_score = |i: usize| stable::rescaled(|k| (0..ps.len()).map(|j| term(i, j, k)).sum::<f64>());
+    stable::representable("interval", stable::rescaled(score), n, row_score, row)
 }
 
 /// [`interval_score_with`] at the toolbox's defaults (0.01, 0.99, 99).
@@ -311,8 +369,19 @@ pub fn kuleshov_calibration_error(y_pred: &[f64], y_std: &[f64], y_true: &[f64],
     Ok(d.expected.iter().zip(&d.observed).map(|(p, q)| (p - q) * (p - q)).sum())
 }
 
-/// Every metric at once (see [`ToolboxMetrics`]).
+/// Every metric at once (see [`ToolboxMetrics`]); errors name rows as `row i (y_pred = …, …)`.
 pub fn all_metrics(y_pred: &[f64], y_std: &[f64], y_true: &[f64], cfg: &MetricsConfig) -> Result<ToolboxMetrics> {
+    all_metrics_rows(y_pred, y_std, y_true, cfg, &stable::default_row_name(y_pred, y_std, y_true))
+}
+
+/// [`all_metrics`] with the caller's names for rows in errors (e.g. the file and line a row came from).
+pub fn all_metrics_rows(
+    y_pred: &[f64],
+    y_std: &[f64],
+    y_true: &[f64],
+    cfg: &MetricsConfig,
+    row: &dyn Fn(usize) -> String,
+) -> Result<ToolboxMetrics> {
     let u = ucs(y_pred, y_std, y_true, cfg.ucs_step)?;
     Ok(ToolboxMetrics {
         count: y_pred.len(),
@@ -322,10 +391,10 @@ pub fn all_metrics(y_pred: &[f64], y_std: &[f64], y_true: &[f64], cfg: &MetricsC
         ma_cal: mean_absolute_calibration_error(y_pred, y_std, y_true, cfg.num_bins, cfg.prop_type)?,
         miscal_area: miscalibration_area(y_pred, y_std, y_true, cfg.num_bins, cfg.prop_type)?,
         sharpness: sharpness(y_std)?,
-        nll: nll_gaussian(y_pred, y_std, y_true)?,
-        crps: crps_gaussian(y_pred, y_std, y_true)?,
-        check: check_score(y_pred, y_std, y_true)?,
-        interval: interval_score(y_pred, y_std, y_true)?,
+        nll: nll_gaussian_rows(y_pred, y_std, y_true, row)?,
+        crps: crps_gaussian_rows(y_pred, y_std, y_true, row)?,
+        check: check_score_rows(y_pred, y_std, y_true, 0.01, 0.99, 99, row)?,
+        interval: interval_score_rows(y_pred, y_std, y_true, 0.01, 0.99, 99, row)?,
         kuleshov_cal: kuleshov_calibration_error(y_pred, y_std, y_true, cfg.num_bins)?,
     })
 }

@@ -19,14 +19,20 @@
 //! σ ≤ 0, with an [`Error`] naming the array and the index. (A σ of 0 makes F_t a step function whose value at
 //! y = μ is undefined, so it is refused rather than guessed; callers that pool many components, such as the
 //! dataset evaluation, drop such entries explicitly and report how many.)
+//!
+//! Extreme but finite inputs ([`stable`]): (μ − y)/σ, means, σ² and the degree-1 scores are computed so that an
+//! intermediate overflow or underflow never changes the result (μ = 1e308 with y = −1e308, σ = 1e-300 or 1e308
+//! give the exact value to rounding). Where the exact metric itself is beyond f64 (the NLL of (μ − y)/σ = 1e300 is 5e599), the function
+//! errors, naming the metric and the row with the largest contribution; a metric is never NaN or ±∞.
 
 pub mod evaluation;
 pub mod metrics;
 pub mod reliability;
 pub mod simulation;
+pub mod stable;
 pub mod ucs;
 
-pub use metrics::{all_metrics, MetricsConfig, ToolboxMetrics};
+pub use metrics::{all_metrics, all_metrics_rows, MetricsConfig, ToolboxMetrics};
 pub use reliability::{reliability_diagram, uniform_levels, ProportionType, ReliabilityDiagram};
 pub use ucs::{ucs, ucs_from_diagram, ucs_levels, Ucs, A_MAX};
 

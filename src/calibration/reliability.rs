@@ -9,6 +9,7 @@
 //! A calibrated forecaster gives p̂_j → p_j as T → ∞. Pooling (one curve per representation) is done by
 //! concatenating the components' triples before calling [`reliability_diagram`].
 
+use super::stable::residual_over_std;
 use super::{std_normal_cdf, std_normal_ppf, validate_inputs};
 use crate::{Error, Result};
 use serde::Serialize;
@@ -49,16 +50,24 @@ pub struct ReliabilityDiagram {
     pub count: usize,
 }
 
+/// Most intervals 1/Δp of a UCS grid: 10⁶ levels (Δp = 1e-6) are 10⁵× finer than the paper's and keep the
+/// diagram that `calibrate` prints (two arrays of 1/Δp + 1 numbers) to tens of MB.
+pub const MAX_UCS_INTERVALS: usize = 1_000_000;
+
 /// Levels j·Δp for j = 0..=M with M = 1/Δp, the grid the paper's UCS integrates over (Δp = 0.1 → 11 levels).
-/// 1/Δp must be an integer (within 1e-9 relative), so the grid ends exactly at 1.
+/// 1/Δp must be an integer (within 1e-9 relative) no larger than [`MAX_UCS_INTERVALS`], so the grid ends exactly
+/// at 1.
 pub fn uniform_levels(step_p: f64) -> Result<Vec<f64>> {
     if !(step_p.is_finite() && step_p > 0.0 && step_p <= 1.0) {
         return Err(Error::invalid("ucs_step", format!("Δp must be in (0, 1], got {step_p}")));
     }
     let m_f = 1.0 / step_p;
     let m = m_f.round();
-    if (m_f - m).abs() > 1e-9 * m_f || m > 1e7 {
-        return Err(Error::invalid("ucs_step", format!("1/Δp must be an integer ≤ 1e7, got 1/{step_p} = {m_f}")));
+    if (m_f - m).abs() > 1e-9 * m_f || m > MAX_UCS_INTERVALS as f64 {
+        return Err(Error::invalid(
+            "ucs_step",
+            format!("1/Δp must be an integer ≤ {MAX_UCS_INTERVALS}, got 1/{step_p} = {m_f}"),
+        ));
     }
     let m = m as usize;
     Ok((0..=m).map(|j| if j == m { 1.0 } else { j as f64 / m as f64 }).collect())
@@ -95,12 +104,14 @@ pub fn reliability_diagram(
     let observed = match kind {
         ProportionType::Quantile => {
             // F_t(y_t) ≤ p_j, with F_t evaluated exactly as the paper writes it.
-            let mut f: Vec<f64> = (0..t).map(|i| std_normal_cdf((y_true[i] - y_pred[i]) / y_std[i])).collect();
+            // (y − μ)/σ = −(μ − y)/σ exactly; the overflow-safe form keeps extreme finite rows finite-signed.
+            let mut f: Vec<f64> =
+                (0..t).map(|i| std_normal_cdf(-residual_over_std(y_pred[i], y_std[i], y_true[i]))).collect();
             f.sort_by(f64::total_cmp);
             levels.iter().map(|&p| f.partition_point(|&v| v <= p) as f64 / t as f64).collect()
         }
         ProportionType::Interval => {
-            let mut z: Vec<f64> = (0..t).map(|i| (y_true[i] - y_pred[i]).abs() / y_std[i]).collect();
+            let mut z: Vec<f64> = (0..t).map(|i| residual_over_std(y_pred[i], y_std[i], y_true[i]).abs()).collect();
             z.sort_by(f64::total_cmp);
             levels
                 .iter()

@@ -19,6 +19,11 @@ use crate::{Error, Result};
 use serde::Serialize;
 use statrs::function::gamma::ln_gamma;
 
+/// Most targets T of one simulation: 10⁷ = 10³× the paper's 10⁴, where the UCS of a calibrated forecaster is
+/// 1 − O(10⁻⁴) from its limit; the working set is about six f64/usize vectors of T (≈ 0.5 GB) and the time
+/// O(|sweep|·T·log T).
+pub const MAX_TARGETS: usize = 10_000_000;
+
 /// What to simulate; [`Default`] is the paper's setting.
 #[derive(Clone, Debug, PartialEq)]
 pub struct SigmaSimConfig {
@@ -71,6 +76,9 @@ pub struct SigmaSimRow {
 pub fn simulate(cfg: &SigmaSimConfig) -> Result<Vec<SigmaSimRow>> {
     if cfg.t == 0 {
         return Err(Error::invalid("t", "need at least one target"));
+    }
+    if cfg.t > MAX_TARGETS {
+        return Err(Error::invalid("t", format!("at most {MAX_TARGETS} targets, got {}", cfg.t)));
     }
     if !(cfg.sigma_true.is_finite() && cfg.sigma_true >= 0.0) {
         return Err(Error::invalid("sigma_true", format!("must be finite and ≥ 0, got {}", cfg.sigma_true)));

@@ -84,6 +84,21 @@ fn axis_angle(axis: &Vector3<f64>, angle_rad: f64) -> Matrix3<f64> {
     Matrix3::identity() * c + axis * axis.transpose() * (1.0 - c) + skew(axis) * s
 }
 
+/// |a − b| without the overflow of a − b or of its squares (finite translations near ±f64::MAX): the plain
+/// norm, or half-differences scaled by their largest magnitude when the plain one is not finite.
+fn distance_mm(a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
+    let d = (a - b).norm();
+    if d.is_finite() {
+        return d;
+    }
+    let h = a * 0.5 - b * 0.5;
+    let m = h.amax();
+    if m == 0.0 {
+        return 0.0;
+    }
+    (h / m).norm() * m * 2.0
+}
+
 /// The symmetry S (from `syms`, searched per `mode`) that brings `pose·S` closest to `reference`, with that
 /// angle. Assumes `syms` validated.
 pub fn closest_symmetry(pose: &Pose, reference: &Pose, syms: &Symmetries, mode: ContinuousMode) -> (Pose, f64) {
@@ -91,7 +106,7 @@ pub fn closest_symmetry(pose: &Pose, reference: &Pose, syms: &Symmetries, mode: 
     let mut consider = |s: Pose| {
         let cand = pose.compose(&s);
         let ang = geodesic_angle_rad(&reference.r, &cand.r);
-        let dt = (cand.t_mm - reference.t_mm).norm();
+        let dt = distance_mm(&cand.t_mm, &reference.t_mm);
         if ang < best.1 - 1e-12 || (ang <= best.1 + 1e-12 && dt < best.2) {
             best = (s, ang, dt);
         }

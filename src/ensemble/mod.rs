@@ -12,5 +12,6 @@ pub mod statistics;
 pub use alignment::{align_members, align_to, AlignedMembers, ContinuousMode, MemberPose};
 pub use results::{ensemble_mean_results, EnsembleMean};
 pub use statistics::{
-    ensemble_stats, query_calibration_set, Components, EnsembleStats, MinMax, Representation, RotationMean, StatsConfig,
+    ensemble_stats, mean_std, query_calibration_set, Components, EnsembleStats, MinMax, Representation, RotationMean,
+    StatsConfig,
 };

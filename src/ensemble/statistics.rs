@@ -238,8 +238,31 @@ pub fn chordal_mean(rotations: &[Matrix3<f64>]) -> Result<Matrix3<f64>> {
     nearest_rotation(&s)
 }
 
-/// Aligns the members ([`align_members`]) and computes their statistics. Errors: as [`align_members`], plus
-/// N ≤ ddof (the std would divide by zero).
+/// Mean and standard deviation √(Σ(x − x̄)²/(n − ddof)) of finite values without intermediate overflow (e.g.
+/// x = ±1e308) or underflow: direct when every intermediate is a finite normal number, else computed on x/max|x|
+/// and scaled back. The result is ±∞ only when the true value is beyond
+/// f64. n > ddof ≥ 0 and n ≥ 1 assumed.
+pub fn mean_std(xs: &[f64], ddof: usize) -> (f64, f64) {
+    let n = xs.len() as f64;
+    let dof = n - ddof as f64;
+    let mu = xs.iter().sum::<f64>() / n;
+    let ss = xs.iter().map(|x| (x - mu).powi(2)).sum::<f64>();
+    let all_equal = xs.iter().all(|&x| x == xs[0]);
+    if mu.is_finite() && ss.is_finite() && (ss >= f64::MIN_POSITIVE || (ss == 0.0 && all_equal)) {
+        return (mu, (ss / dof).sqrt());
+    }
+    let m = xs.iter().fold(0.0f64, |a, x| a.max(x.abs()));
+    if m == 0.0 || !m.is_finite() {
+        return (mu, (ss / dof).sqrt());
+    }
+    let mu_s = xs.iter().map(|x| x / m).sum::<f64>() / n;
+    let ss_s = xs.iter().map(|x| (x / m - mu_s).powi(2)).sum::<f64>();
+    (mu_s * m, (ss_s / dof).sqrt() * m)
+}
+
+/// Aligns the members ([`align_members`]) and computes their statistics ([`mean_std`] per component). Errors: as
+/// [`align_members`], plus N ≤ ddof (the std would divide by zero) and a mean or std beyond f64 (e.g. ddof = 1
+/// and t = ±1.7e308).
 pub fn ensemble_stats(members: &[MemberPose], syms: &Symmetries, cfg: &StatsConfig) -> Result<EnsembleStats> {
     if members.len() <= cfg.ddof {
         return Err(Error::invalid(
@@ -251,16 +274,26 @@ pub fn ensemble_stats(members: &[MemberPose], syms: &Symmetries, cfg: &StatsConf
     let reference_components = Components::of(&aligned.members[aligned.reference].pose, None);
     let member_components: Vec<Components> =
         aligned.members.iter().map(|m| Components::of(&m.pose, Some(&reference_components))).collect();
-    let n = member_components.len() as f64;
     let mut mean = Components::zero();
     let mut std = Components::zero();
     for rep in Representation::ALL {
         let k = mean.get(rep).len();
         for c in 0..k {
-            let mu = member_components.iter().map(|m| m.get(rep)[c]).sum::<f64>() / n;
-            let ss = member_components.iter().map(|m| (m.get(rep)[c] - mu).powi(2)).sum::<f64>();
+            let xs: Vec<f64> = member_components.iter().map(|m| m.get(rep)[c]).collect();
+            let (mu, sd) = mean_std(&xs, cfg.ddof);
+            if !(mu.is_finite() && sd.is_finite()) {
+                return Err(Error::invalid(
+                    format!("members' {} {}", rep.name(), rep.component_names()[c]),
+                    format!(
+                        "the mean ({mu:e}) or std ({sd:e}, ddof = {}) of these finite values is beyond the f64 \
+                         range (|x| > {:e})",
+                        cfg.ddof,
+                        f64::MAX
+                    ),
+                ));
+            }
             mean.get_mut(rep)[c] = mu;
-            std.get_mut(rep)[c] = (ss / (n - cfg.ddof as f64)).sqrt();
+            std.get_mut(rep)[c] = sd;
         }
     }
     let rots: Vec<Matrix3<f64>> = aligned.members.iter().map(|m| m.pose.r).collect();

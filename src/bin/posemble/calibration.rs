@@ -4,12 +4,15 @@
 use anyhow::Result;
 use clap::Args;
 use posemble::calibration::evaluation::{evaluate_dataset, DomainReport, EvalConfig};
+use posemble::calibration::metrics::MAX_BINS;
+use posemble::calibration::simulation::MAX_TARGETS;
 use posemble::calibration::simulation::{expected_ucs_calibrated, simulate, SigmaSimConfig};
-use posemble::calibration::{all_metrics, reliability_diagram, ucs_levels, MetricsConfig, ProportionType};
+use posemble::calibration::{all_metrics_rows, reliability_diagram, ucs_levels, MetricsConfig, ProportionType};
 use posemble::ensemble::{ensemble_stats, ContinuousMode, EnsembleStats, MemberPose, RotationMean, StatsConfig};
 use posemble::io::bop::BopDataset;
 use posemble::io::models_info::read_models_info;
 use posemble::io::results_csv::read_results_csv;
+use posemble::report::finite::check_finite;
 use posemble::report::plots::{plot_reliability, plot_ucs_vs_sigma, Curve};
 use posemble::{Error, Pose};
 use serde_json::{json, Value};
@@ -21,7 +24,7 @@ pub struct CalibrateArgs {
     /// CSV with a header naming the columns y_pred, y_std, y_true (any order; other columns ignored).
     #[arg(long)]
     input: PathBuf,
-    /// Expected proportions linspace(0, 1, bins) of the toolbox calibration errors.
+    /// Expected proportions linspace(0, 1, bins) of the toolbox calibration errors, 2..=10⁶.
     #[arg(long, default_value_t = 100)]
     bins: usize,
     /// Δp of UCS.
@@ -79,7 +82,7 @@ pub struct UncertaintyArgs {
     /// Δp of UCS.
     #[arg(long, default_value_t = 0.1)]
     ucs_step: f64,
-    /// Expected proportions of the toolbox calibration errors.
+    /// Expected proportions of the toolbox calibration errors, 2..=10⁶.
     #[arg(long, default_value_t = 100)]
     bins: usize,
     /// Delta degrees of freedom of the ensemble std.
@@ -87,10 +90,17 @@ pub struct UncertaintyArgs {
     ddof: usize,
 }
 
+/// Most `ucs-sim --repeats`: 1000 seeds put the standard error of the mean UCS at ~3 % of its spread.
+const MAX_REPEATS: u64 = 1000;
+
+/// Most points over all `ucs-sim` repeats (--repeats × --t): 10⁹, minutes of sorting, never more memory than
+/// one simulation of --t.
+const MAX_REPEAT_POINTS: u64 = 1_000_000_000;
+
 /// `posemble ucs-sim` arguments.
 #[derive(Args)]
 pub struct UcsSimArgs {
-    /// Number of targets T.
+    /// Number of targets T, 1..=10⁷.
     #[arg(long, default_value_t = 10_000)]
     t: usize,
     /// σ_true.
@@ -105,7 +115,8 @@ pub struct UcsSimArgs {
     /// Seed.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Also run this many seeds (seed, seed+1, …) and report the mean and std of UCS at σ_pred = σ_true.
+    /// Also run this many seeds (seed, seed+1, …) and report the mean and std of UCS at σ_pred = σ_true;
+    /// 1..=1000, and repeats × t at most 10⁹ points.
     #[arg(long, default_value_t = 1)]
     repeats: u64,
     /// Draw UCS vs σ_pred (PNG).
@@ -113,8 +124,16 @@ pub struct UcsSimArgs {
     plot: Option<PathBuf>,
 }
 
-type Columns = (Vec<f64>, Vec<f64>, Vec<f64>);
+/// The three columns and, per row, the 1-based line it came from.
+struct Columns {
+    y_pred: Vec<f64>,
+    y_std: Vec<f64>,
+    y_true: Vec<f64>,
+    lines: Vec<usize>,
+}
 
+/// Reads y_pred, y_std, y_true; every value must be a finite number and every y_std > 0, else the error names
+/// the file, the line and the column.
 fn read_calibration_csv(path: &Path) -> Result<Columns, Error> {
     let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
     let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty());
@@ -126,7 +145,7 @@ fn read_calibration_csv(path: &Path) -> Result<Columns, Error> {
         })
     };
     let idx = [find("y_pred")?, find("y_std")?, find("y_true")?];
-    let mut out = (Vec::new(), Vec::new(), Vec::new());
+    let mut out = Columns { y_pred: Vec::new(), y_std: Vec::new(), y_true: Vec::new(), lines: Vec::new() };
     for (i, line) in lines {
         let f: Vec<&str> = line.split(',').map(str::trim).collect();
         if f.len() != cols.len() {
@@ -138,27 +157,55 @@ fn read_calibration_csv(path: &Path) -> Result<Columns, Error> {
         }
         let mut v = [0.0; 3];
         for (k, &c) in idx.iter().enumerate() {
-            v[k] = f[c].parse::<f64>().map_err(|_| {
-                Error::parse(
-                    path,
-                    format!("line {}, field \"{}\"", i + 1, cols[c]),
-                    format!("not a number: \"{}\"", f[c]),
-                )
-            })?;
+            let field = || format!("line {}, column \"{}\"", i + 1, cols[c]);
+            v[k] =
+                f[c].parse::<f64>().map_err(|_| Error::parse(path, field(), format!("not a number: \"{}\"", f[c])))?;
+            if !v[k].is_finite() {
+                return Err(Error::parse(path, field(), format!("not a finite number: \"{}\"", f[c])));
+            }
         }
-        out.0.push(v[0]);
-        out.1.push(v[1]);
-        out.2.push(v[2]);
+        if v[1] <= 0.0 {
+            let field = format!("line {}, column \"y_std\"", i + 1);
+            return Err(Error::parse(path, field, format!("a standard deviation must be > 0, got {}", v[1])));
+        }
+        out.y_pred.push(v[0]);
+        out.y_std.push(v[1]);
+        out.y_true.push(v[2]);
+        out.lines.push(i + 1);
+    }
+    if out.lines.is_empty() {
+        return Err(Error::parse(path, "rows", "no data rows after the header"));
     }
     Ok(out)
 }
 
+/// `--bins`: 2..=[`MAX_BINS`] expected proportions.
+fn check_bins(bins: usize) -> Result<(), Error> {
+    if !(2..=MAX_BINS).contains(&bins) {
+        return Err(Error::invalid("--bins", format!("{bins} is not in 2..={MAX_BINS}")));
+    }
+    Ok(())
+}
+
+/// A library error about a metric of `path`'s rows, as a parse error of that file.
+fn in_file(path: &Path, e: Error) -> Error {
+    match e {
+        Error::Invalid { what, msg } => Error::parse(path, what, msg),
+        other => other,
+    }
+}
+
 /// `posemble calibrate`.
 pub fn calibrate(a: &CalibrateArgs) -> Result<Value> {
-    let (p, s, y) = read_calibration_csv(&a.input)?;
+    check_bins(a.bins)?;
+    let c = read_calibration_csv(&a.input)?;
+    let (p, s, y) = (&c.y_pred, &c.y_std, &c.y_true);
     let cfg = MetricsConfig { num_bins: a.bins, prop_type: ProportionType::parse(&a.prop_type)?, ucs_step: a.ucs_step };
-    let m = all_metrics(&p, &s, &y, &cfg).map_err(|e| anyhow::anyhow!("{}: {e}", a.input.display()))?;
-    let d = reliability_diagram(&p, &s, &y, &ucs_levels(a.ucs_step)?, ProportionType::Quantile)?;
+    let row = |i: usize| format!("line {} (y_pred = {:e}, y_std = {:e}, y_true = {:e})", c.lines[i], p[i], s[i], y[i]);
+    let m = all_metrics_rows(p, s, y, &cfg, &row).map_err(|e| in_file(&a.input, e))?;
+    let d = reliability_diagram(p, s, y, &ucs_levels(a.ucs_step)?, ProportionType::Quantile)?;
+    check_finite("calibrate", &m)?;
+    check_finite("calibrate.reliability", &d)?;
     if let Some(plot) = &a.plot {
         let c = Curve {
             label: format!(
@@ -273,6 +320,8 @@ pub fn ensemble_stats_cmd(a: &EnsembleStatsArgs) -> Result<Value> {
         }
         let s = ensemble_stats(&members, &info.symmetries, &cfg)
             .map_err(|e| Error::parse(path, f("members"), e.to_string()))?;
+        check_finite(&format!("{}: {}", path.display(), f("mean")), &s.mean)?;
+        check_finite(&format!("{}: {}", path.display(), f("std")), &s.std)?;
         let mut v = stats_json(&s);
         v["obj_id"] = json!(obj_id);
         out.push(v);
@@ -326,6 +375,7 @@ pub fn plots_for_domain(out: &Path, d: &DomainReport) -> Result<Vec<PathBuf>> {
 
 /// `posemble uncertainty`.
 pub fn uncertainty(a: &UncertaintyArgs) -> Result<Value> {
+    check_bins(a.bins)?;
     let mut csvs: Vec<PathBuf> = std::fs::read_dir(&a.poses)
         .map_err(|e| Error::io(&a.poses, e))?
         .filter_map(|e| e.ok().map(|e| e.path()))
@@ -352,6 +402,7 @@ pub fn uncertainty(a: &UncertaintyArgs) -> Result<Value> {
         min_members: 2,
     };
     let (reports, unmatched) = evaluate_dataset(&dataset, &members, &models, &cfg)?;
+    check_finite("uncertainty.domains", &reports)?;
     std::fs::create_dir_all(&a.out).map_err(|e| Error::io(&a.out, e))?;
     let mut files = Vec::new();
     for d in &reports {
@@ -381,6 +432,20 @@ pub fn uncertainty(a: &UncertaintyArgs) -> Result<Value> {
 
 /// `posemble ucs-sim`.
 pub fn ucs_sim(a: &UcsSimArgs) -> Result<Value> {
+    if !(1..=MAX_TARGETS).contains(&a.t) {
+        return Err(Error::invalid("--t", format!("{} is not in 1..={MAX_TARGETS} targets", a.t)).into());
+    }
+    if !(1..=MAX_REPEATS).contains(&a.repeats) || a.repeats.saturating_mul(a.t as u64) > MAX_REPEAT_POINTS {
+        return Err(Error::invalid(
+            "--repeats",
+            format!(
+                "{} is not in 1..={MAX_REPEATS}, or --repeats × --t = {} exceeds {MAX_REPEAT_POINTS} points",
+                a.repeats,
+                a.repeats.saturating_mul(a.t as u64)
+            ),
+        )
+        .into());
+    }
     let cfg = SigmaSimConfig {
         t: a.t,
         sigma_true: a.sigma_true,
@@ -396,13 +461,15 @@ pub fn ucs_sim(a: &UcsSimArgs) -> Result<Value> {
     }
     let rows = simulate(&cfg)?;
     let mut at_true = Vec::new();
-    for k in 0..a.repeats.max(1) {
+    for k in 0..a.repeats {
         let c = SigmaSimConfig { sigma_pred: vec![a.sigma_true], seed: a.seed.wrapping_add(k), ..cfg.clone() };
         at_true.push(simulate(&c)?[0].ucs);
     }
     let n = at_true.len() as f64;
     let mean = at_true.iter().sum::<f64>() / n;
     let sd = (at_true.iter().map(|u| (u - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0)).sqrt();
+    check_finite("ucs-sim.rows", &rows)?;
+    check_finite("ucs-sim.at_sigma_true", &[mean, sd])?;
     if let Some(p) = &a.plot {
         plot_ucs_vs_sigma(p, &rows, a.sigma_true, a.t)?;
     }
