@@ -3,6 +3,8 @@
 //! 3D bounding box and diameter of `models_info.json`, face areas/normals, seeded samples, and the sphere SurfEmb
 //! normalises the key-net input with.
 
+use super::diameter::check_points;
+pub use super::diameter::max_pairwise_distance;
 use crate::rng::CounterRng;
 use crate::{Error, Result};
 use nalgebra::{Matrix3, Vector3};
@@ -189,45 +191,6 @@ impl Mesh {
     }
 }
 
-/// The largest distance between two of `points_mm` (0 for one point), exact up to f64 rounding: points are
-/// sorted by distance r from the bounding-box centre, and a pair (i, j) is skipped once r_i + r_j cannot beat the
-/// best so far (triangle inequality), after a farthest-point start. Near-linear for mesh-like clouds, O(n²) in the
-/// worst case (points on a sphere: 25k points take ~0.5 s). Errors on an empty or non-finite input.
-pub fn max_pairwise_distance(points_mm: &[Vector3<f64>]) -> Result<f64> {
-    check_points("points for the diameter", points_mm)?;
-    let (lo, hi) = points_mm.iter().fold((points_mm[0], points_mm[0]), |(lo, hi), p| (lo.inf(p), hi.sup(p)));
-    let c = (lo + hi) * 0.5;
-    let mut pts: Vec<(f64, Vector3<f64>)> = points_mm.iter().map(|p| ((p - c).norm(), p - c)).collect();
-    pts.sort_by(|a, b| b.0.total_cmp(&a.0));
-    // Lower bound: a few farthest-point hops from the outermost point.
-    let mut best2 = 0.0f64;
-    let mut q = pts[0].1;
-    for _ in 0..4 {
-        let (far, d2) =
-            pts.iter().map(|p| (p.1, (p.1 - q).norm_squared())).fold((q, 0.0), |a, b| if b.1 > a.1 { b } else { a });
-        best2 = best2.max(d2);
-        q = far;
-    }
-    let mut best = best2.sqrt();
-    for i in 0..pts.len() {
-        let (ri, pi) = pts[i];
-        if ri + pts[0].0 <= best {
-            break;
-        }
-        for &(rj, pj) in &pts[i + 1..] {
-            if ri + rj <= best {
-                break;
-            }
-            let d2 = (pi - pj).norm_squared();
-            if d2 > best2 {
-                best2 = d2;
-                best = d2.sqrt();
-            }
-        }
-    }
-    Ok(best)
-}
-
 /// The minimum enclosing sphere of `points_mm` by Welzl's algorithm (iterative form with 1–4 fixed support
 /// points, over a shuffle with a fixed seed, so deterministic and expected O(n)). The sphere is solved from its
 /// support points in coordinates relative to the bounding-box centre; containment is tested with a slack of
@@ -270,19 +233,6 @@ pub fn min_bounding_sphere(points_mm: &[Vector3<f64>]) -> Result<Sphere> {
         }
     }
     Ok(Sphere { center_mm: s.center_mm + c0, radius_mm: s.radius_mm })
-}
-
-fn check_points(what: &str, points: &[Vector3<f64>]) -> Result<()> {
-    if points.is_empty() {
-        return Err(Error::invalid(what, "empty"));
-    }
-    if points.len() > u32::MAX as usize {
-        return Err(Error::invalid(what, format!("too many points ({})", points.len())));
-    }
-    if let Some(i) = points.iter().position(|p| p.iter().any(|v| !v.is_finite())) {
-        return Err(Error::invalid(what, format!("point {i} is not finite")));
-    }
-    Ok(())
 }
 
 /// The sphere with segment ab as diameter.

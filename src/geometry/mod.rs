@@ -3,6 +3,7 @@
 
 pub mod camera;
 pub mod crop;
+pub mod diameter;
 pub mod mesh;
 pub mod pose;
 pub mod rotation;

@@ -3,7 +3,9 @@
 //! Takes a JSON list of `{scene_id, image_id, category_id, score, bbox: [x, y, w, h], segmentation?: RLE,
 //! time?}`, plain or gzip-compressed (recognised by the gzip magic bytes, not the file name), and gives
 //! [`Detection`]s. Boxes are kept as f64 pixels exactly as written: they may be fractional and may extend past the
-//! image (they are amodal). Segmentations are COCO RLE ([`Rle`]): runs over the mask in column-major (Fortran)
+//! image (they are amodal), but their width and height must be > 0 (an error names the file, the detection and
+//! `bbox`). The JSON may be at most [`MAX_DETECTIONS_JSON_BYTES`] (plain or inflated) and a mask at most
+//! [`MAX_RLE_PIXELS`]. Segmentations are COCO RLE ([`Rle`]): runs over the mask in column-major (Fortran)
 //! order starting with a run of zeros, either as a list of counts or as COCO's compressed string; both decode to
 //! the same [`Rle`], and [`Rle::from_mask`] produces the uncompressed form exactly as bop_toolkit's
 //! `binary_mask_to_rle`. [`write_detections`] writes the list back (optionally gzipped), deterministically.
@@ -29,9 +31,16 @@ pub struct Rle {
 }
 
 impl Rle {
-    /// Checks that the counts cover exactly height × width pixels.
+    /// Checks that the mask has at most [`MAX_RLE_PIXELS`] pixels and that the counts cover exactly
+    /// height × width of them.
     pub fn validate(&self) -> Result<()> {
         let n = self.height_px as u64 * self.width_px as u64;
+        if n > MAX_RLE_PIXELS {
+            return Err(Error::invalid(
+                "RLE",
+                format!("size {}×{} is more than {MAX_RLE_PIXELS} pixels", self.height_px, self.width_px),
+            ));
+        }
         let sum: u64 = self.counts.iter().fold(0u64, |a, &c| a.saturating_add(c));
         if sum != n {
             return Err(Error::invalid(
@@ -185,17 +194,48 @@ pub struct Detection {
     pub time_s: Option<f64>,
 }
 
-/// Reads a detections file, plain JSON or gzip (by magic bytes 1f 8b).
+/// The largest detections JSON read, bytes: the plain file, or what a `.json.gz` inflates to (1 GiB; BOP's
+/// default detections with masks are a few hundred MB at most). A gzip bomb stops at this size with an error.
+pub const MAX_DETECTIONS_JSON_BYTES: u64 = 1 << 30;
+
+/// The largest RLE mask, pixels (16384², the largest render size): a mask's `size` cannot ask for more.
+pub const MAX_RLE_PIXELS: u64 = 1 << 28;
+
+/// Reads a detections file, plain JSON or gzip (by magic bytes 1f 8b), of at most
+/// [`MAX_DETECTIONS_JSON_BYTES`] of JSON.
 pub fn read_detections(path: impl AsRef<Path>) -> Result<Vec<Detection>> {
+    read_detections_limited(path, MAX_DETECTIONS_JSON_BYTES)
+}
+
+/// [`read_detections`] with another bound on the JSON size, bytes (plain file size, or inflated size for gzip):
+/// the gzip stream is inflated through `take(max_json_bytes + 1)`, so memory stays bounded by the limit.
+pub fn read_detections_limited(path: impl AsRef<Path>, max_json_bytes: u64) -> Result<Vec<Detection>> {
     let path = path.as_ref();
-    let raw = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    let mut raw = Vec::new();
+    // Plain JSON or compressed, the file itself is never larger than the JSON it may hold.
+    file.take(max_json_bytes.saturating_add(1)).read_to_end(&mut raw).map_err(|e| Error::io(path, e))?;
+    let too_big = |what: &str| {
+        Error::parse(
+            path,
+            "size",
+            format!("{what} more than {max_json_bytes} bytes of JSON (the limit for detections)"),
+        )
+    };
     let bytes = if raw.starts_with(&[0x1f, 0x8b]) {
         let mut out = Vec::new();
         flate2::read::MultiGzDecoder::new(&raw[..])
+            .take(max_json_bytes.saturating_add(1))
             .read_to_end(&mut out)
             .map_err(|e| Error::parse(path, "gzip", format!("corrupt or truncated gzip stream: {e}")))?;
+        if out.len() as u64 > max_json_bytes {
+            return Err(too_big("the gzip stream inflates to"));
+        }
         out
     } else {
+        if raw.len() as u64 > max_json_bytes {
+            return Err(too_big("the file holds"));
+        }
         raw
     };
     parse_detections(path, &bytes)
@@ -214,6 +254,9 @@ pub fn parse_detections(path: impl AsRef<Path>, json: &[u8]) -> Result<Vec<Detec
             let ctx = Ctx { path, loc: format!("detection {i}") };
             let obj = as_object(&ctx, v, "an object with scene_id, image_id, category_id, score, bbox")?;
             let b = get_f64s(&ctx, "bbox", field(&ctx, obj, "bbox")?, 4)?;
+            if !(b[2] > 0.0 && b[3] > 0.0) {
+                return Err(ctx.err("bbox", format!("width and height must be > 0, got [x, y, w, h] = {b:?}")));
+            }
             let segmentation = match obj.get("segmentation") {
                 None | Some(Value::Null) => None,
                 Some(s) => Some(parse_rle(&ctx, s)?),
@@ -297,10 +340,15 @@ fn detection_json(d: &Detection) -> J {
 }
 
 /// Writes detections as a JSON list (one entry per line, keys sorted, RLE uncompressed), gzip-compressed when
-/// `gzip` is true (gzip header without timestamp, so the bytes are deterministic). Non-finite numbers are errors.
+/// `gzip` is true (gzip header without timestamp, so the bytes are deterministic). Non-finite numbers and boxes
+/// with w or h ≤ 0 are errors.
 pub fn write_detections(path: impl AsRef<Path>, detections: &[Detection], gzip: bool) -> Result<()> {
     let path = path.as_ref();
     for (i, d) in detections.iter().enumerate() {
+        let [_, _, w, h] = d.bbox_px;
+        if !(w > 0.0 && h > 0.0) {
+            return Err(Error::invalid(format!("detection {i} bbox"), format!("width {w} and height {h} must be > 0")));
+        }
         if let Some(r) = &d.segmentation {
             r.validate().map_err(|e| Error::invalid(format!("detection {i} segmentation"), e.to_string()))?;
         }

@@ -4,6 +4,7 @@
 
 pub mod bop;
 pub mod detections;
+pub(crate) mod json_strict;
 pub mod models;
 pub mod models_info;
 pub mod npy;

@@ -2,7 +2,7 @@
 //! models folder (`models_info.json` + `obj_{id:06}.ply`) and gives a [`ModelSet`] of {id, mesh, info} in id
 //! order, which is what rendering, training and evaluation all start from.
 
-use super::models_info::{read_models_info, ModelInfo};
+use super::models_info::{read_models_info_partial, ModelInfo};
 use super::{obj, ply};
 use crate::geometry::Mesh;
 use crate::{Error, Result};
@@ -45,10 +45,11 @@ pub struct ModelSet {
 }
 
 impl ModelSet {
-    /// Loads every object listed in `dir/models_info.json` from `dir/obj_{id:06}.ply`.
+    /// Loads every object listed in `dir/models_info.json` from `dir/obj_{id:06}.ply`. Entry fields the file
+    /// leaves out (the bounding box, the diameter) are computed from the mesh, with a log note.
     pub fn load(dir: impl AsRef<Path>) -> Result<Self> {
         let dir = dir.as_ref();
-        let infos = read_models_info(dir.join("models_info.json"))?;
+        let infos = read_models_info_partial(dir.join("models_info.json"))?;
         Self::from_infos(dir, infos.into_iter())
     }
 
@@ -56,7 +57,7 @@ impl ModelSet {
     pub fn load_ids(dir: impl AsRef<Path>, ids: &[u32]) -> Result<Self> {
         let dir = dir.as_ref();
         let info_path = dir.join("models_info.json");
-        let infos = read_models_info(&info_path)?;
+        let infos = read_models_info_partial(&info_path)?;
         if let Some(missing) = ids.iter().find(|id| !infos.contains_key(id)) {
             return Err(Error::parse(&info_path, format!("obj {missing}"), "object id not listed"));
         }
@@ -65,8 +66,20 @@ impl ModelSet {
 
     fn from_infos(dir: &Path, infos: impl Iterator<Item = (u32, ModelInfo)>) -> Result<Self> {
         let mut models = Vec::new();
-        for (id, info) in infos {
-            let mesh = ply::read_ply(Self::mesh_path(dir, id))?;
+        for (id, mut info) in infos {
+            let mesh_path = Self::mesh_path(dir, id);
+            let mesh = ply::read_ply(&mesh_path)?;
+            let filled = info
+                .fill_missing(&mesh)
+                .map_err(|e| Error::parse(&mesh_path, "models_info fields from the mesh", e.to_string()))?;
+            if !filled.is_empty() {
+                log::info!(
+                    "{}: obj {id} has no {}; computed from {}",
+                    dir.join("models_info.json").display(),
+                    filled.join(", "),
+                    mesh_path.display()
+                );
+            }
             models.push(Model { id, mesh, info });
         }
         Ok(ModelSet { dir: dir.to_path_buf(), models })

@@ -1,9 +1,15 @@
 //! BOP `models_info.json`: takes the file (object id → diameter, 3D bounding box, optional discrete and
 //! continuous symmetries, all in mm) and gives a map id → [`ModelInfo`]; takes such a map and gives the file in
 //! BOP's own layout (`{` / one `  "ID": {sorted keys}` line per object, ids in numeric order / `}`), so files
-//! written here diff cleanly against the toolkit's. A missing or wrong field is an [`Error::Parse`] naming the
-//! file, the object id and the field.
+//! written here diff cleanly against the toolkit's. A wrong field, or a key given twice (at the top level or in an
+//! entry), is an [`Error::Parse`] naming the file, the object id and the field. The bounding box (`min_*`,
+//! `size_*`) may be absent, as BOP's tools need only the diameter and the symmetries: such fields are listed in
+//! [`ModelInfo::missing`] and [`ModelInfo::fill_missing`] computes them from the mesh ([`ModelSet`] does, with
+//! a log note). [`read_models_info_partial`] also lets the diameter be absent, for callers that have the mesh.
+//!
+//! [`ModelSet`]: crate::io::models::ModelSet
 
+use super::json_strict::parse_json_strict;
 use crate::geometry::{ContinuousSymmetry, Mesh, Pose, Symmetries};
 use crate::{Error, Result};
 use nalgebra::{Matrix3, Vector3};
@@ -24,7 +30,13 @@ pub struct ModelInfo {
     pub size_mm: [f64; 3],
     /// Declared symmetries (`symmetries_discrete`, `symmetries_continuous`); empty when none.
     pub symmetries: Symmetries,
+    /// The fields the file did not give (`"diameter"`, `"min_x"`, … `"size_z"`), in that order; their values are
+    /// 0 until [`ModelInfo::fill_missing`] computes them from the mesh. Empty for a complete entry.
+    pub missing: Vec<&'static str>,
 }
+
+/// The fields of an entry that can be computed from the mesh, in file order.
+const MESH_FIELDS: [&str; 7] = ["diameter", "min_x", "min_y", "min_z", "size_x", "size_y", "size_z"];
 
 /// Tolerance on |RᵀR − I| for a discrete symmetry's rotation: BOP files carry about 6 significant digits.
 const ROTATION_TOL: f64 = 1e-4;
@@ -55,7 +67,33 @@ impl ModelInfo {
             min_mm: lo,
             size_mm: [hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]],
             symmetries: Symmetries::default(),
+            missing: Vec::new(),
         })
+    }
+
+    /// Computes the fields listed in [`ModelInfo::missing`] from `mesh` (bounding box from the vertices, as
+    /// `calc_model_info.py` does; the diameter by [`Mesh::diameter_mm`]) and clears the list. Returns the fields
+    /// it filled (empty when the entry was complete, and then the mesh is not looked at).
+    pub fn fill_missing(&mut self, mesh: &Mesh) -> Result<Vec<&'static str>> {
+        if self.missing.is_empty() {
+            return Ok(Vec::new());
+        }
+        let needs_diameter = self.missing.contains(&"diameter");
+        let diameter_mm = if needs_diameter { mesh.diameter_mm()? } else { self.diameter_mm };
+        let computed = Self::from_mesh(mesh, diameter_mm)?;
+        for &f in &self.missing {
+            match f {
+                "diameter" => self.diameter_mm = computed.diameter_mm,
+                "min_x" => self.min_mm[0] = computed.min_mm[0],
+                "min_y" => self.min_mm[1] = computed.min_mm[1],
+                "min_z" => self.min_mm[2] = computed.min_mm[2],
+                "size_x" => self.size_mm[0] = computed.size_mm[0],
+                "size_y" => self.size_mm[1] = computed.size_mm[1],
+                "size_z" => self.size_mm[2] = computed.size_mm[2],
+                _ => {}
+            }
+        }
+        Ok(std::mem::take(&mut self.missing))
     }
 
     /// [`ModelInfo::from_mesh`] with BOP's diameter computed from the vertices ([`Mesh::diameter_mm`]), for a
@@ -70,17 +108,29 @@ impl ModelInfo {
     }
 }
 
-/// Reads `models_info.json` into id → info.
+/// Reads `models_info.json` into id → info. The diameter is required; absent bounding-box fields are listed in
+/// [`ModelInfo::missing`].
 pub fn read_models_info(path: impl AsRef<Path>) -> Result<BTreeMap<u32, ModelInfo>> {
     let path = path.as_ref();
     let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
     parse_models_info(&text, path)
 }
 
-/// Parses models_info JSON text; `path` names the file in errors.
+/// [`read_models_info`] that also lets the diameter be absent (listed in [`ModelInfo::missing`]), for callers
+/// that load the meshes and call [`ModelInfo::fill_missing`].
+pub fn read_models_info_partial(path: impl AsRef<Path>) -> Result<BTreeMap<u32, ModelInfo>> {
+    let path = path.as_ref();
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    parse_entries(&text, path, false)
+}
+
+/// Parses models_info JSON text (diameter required); `path` names the file in errors.
 pub fn parse_models_info(text: &str, path: &Path) -> Result<BTreeMap<u32, ModelInfo>> {
-    let root: Value = serde_json::from_str(text)
-        .map_err(|e| Error::parse(path, format!("line {}, column {}", e.line(), e.column()), e.to_string()))?;
+    parse_entries(text, path, true)
+}
+
+fn parse_entries(text: &str, path: &Path, need_diameter: bool) -> Result<BTreeMap<u32, ModelInfo>> {
+    let root = parse_json_strict(path, text.as_bytes())?;
     let Value::Object(root) = root else {
         return Err(Error::parse(path, "top level", "expected an object keyed by object id"));
     };
@@ -93,7 +143,7 @@ pub fn parse_models_info(text: &str, path: &Path) -> Result<BTreeMap<u32, ModelI
         let Value::Object(obj) = value else {
             return Err(ctx.err("", "expected an object"));
         };
-        let info = parse_one(&ctx, obj)?;
+        let info = parse_one(&ctx, obj, need_diameter)?;
         if out.insert(id, info).is_some() {
             return Err(ctx.err("", "object id given twice"));
         }
@@ -146,19 +196,26 @@ fn numbers(ctx: &Ctx, field: &str, v: &Value, len: usize) -> Result<Vec<f64>> {
     a.iter().enumerate().map(|(i, x)| number(ctx, &format!("{field}[{i}]"), Some(x))).collect()
 }
 
-fn parse_one(ctx: &Ctx, obj: &Map<String, Value>) -> Result<ModelInfo> {
-    let diameter_mm = number(ctx, "diameter", obj.get("diameter"))?;
+fn parse_one(ctx: &Ctx, obj: &Map<String, Value>, need_diameter: bool) -> Result<ModelInfo> {
+    let mut missing = Vec::new();
+    // A field the mesh can give: absent → listed (0 for now); present → a finite number.
+    let mut optional = |field: &'static str| -> Result<f64> {
+        match obj.get(field) {
+            None if field != "diameter" || !need_diameter => {
+                missing.push(field);
+                Ok(0.0)
+            }
+            v => number(ctx, field, v),
+        }
+    };
+    let [d, min_x, min_y, min_z, size_x, size_y, size_z] = MESH_FIELDS.map(&mut optional);
+    let (diameter_mm, min_mm, size_mm) = (d?, [min_x?, min_y?, min_z?], [size_x?, size_y?, size_z?]);
     if diameter_mm < 0.0 {
         return Err(ctx.err("diameter", format!("{diameter_mm} is negative")));
     }
-    let mut min_mm = [0.0; 3];
-    let mut size_mm = [0.0; 3];
     for (k, axis) in ["x", "y", "z"].iter().enumerate() {
-        min_mm[k] = number(ctx, &format!("min_{axis}"), obj.get(&format!("min_{axis}")))?;
-        let f = format!("size_{axis}");
-        size_mm[k] = number(ctx, &f, obj.get(&f))?;
         if size_mm[k] < 0.0 {
-            return Err(ctx.err(&f, format!("{} is negative", size_mm[k])));
+            return Err(ctx.err(&format!("size_{axis}"), format!("{} is negative", size_mm[k])));
         }
     }
     let mut symmetries = Symmetries::default();
@@ -205,7 +262,7 @@ fn parse_one(ctx: &Ctx, obj: &Map<String, Value>) -> Result<ModelInfo> {
                 .push(ContinuousSymmetry { axis, offset_mm: Vector3::new(offset[0], offset[1], offset[2]) });
         }
     }
-    Ok(ModelInfo { diameter_mm, min_mm, size_mm, symmetries })
+    Ok(ModelInfo { diameter_mm, min_mm, size_mm, symmetries, missing })
 }
 
 fn rigid_from_row_major(ctx: &Ctx, field: &str, m: &[f64]) -> Result<Pose> {
@@ -235,6 +292,12 @@ fn rigid_from_row_major(ctx: &Ctx, field: &str, m: &[f64]) -> Result<Pose> {
 pub fn models_info_to_string(models: &BTreeMap<u32, ModelInfo>) -> Result<String> {
     let mut s = String::from("{\n");
     for (k, (id, info)) in models.iter().enumerate() {
+        if !info.missing.is_empty() {
+            return Err(Error::invalid(
+                format!("models_info obj {id}"),
+                format!("{} not known (ModelInfo::fill_missing computes them from the mesh)", info.missing.join(", ")),
+            ));
+        }
         let num = |x: f64, what: &str| -> Result<String> {
             if x.is_finite() {
                 Ok(py_number(x))

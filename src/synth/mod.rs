@@ -144,7 +144,15 @@ pub fn synthesize(
 fn copy_models(models: &ModelSet, dst: &Path) -> Result<()> {
     std::fs::create_dir_all(dst).map_err(|e| Error::io(dst, e))?;
     let info = models.dir.join("models_info.json");
-    std::fs::copy(&info, dst.join("models_info.json")).map_err(|e| Error::io(&info, e))?;
+    // The source file as is, unless it left fields out: then the entries completed from the meshes, so the
+    // dataset's models_info.json is complete for every reader.
+    let partial = crate::io::models_info::read_models_info_partial(&info)?;
+    if partial.values().all(|i| i.missing.is_empty()) {
+        std::fs::copy(&info, dst.join("models_info.json")).map_err(|e| Error::io(&info, e))?;
+    } else {
+        let complete: BTreeMap<u32, _> = models.models.iter().map(|m| (m.id, m.info.clone())).collect();
+        crate::io::models_info::write_models_info(dst.join("models_info.json"), &complete)?;
+    }
     for m in &models.models {
         let src = ModelSet::mesh_path(&models.dir, m.id);
         let name = src.file_name().map(|n| n.to_os_string()).unwrap_or_default();

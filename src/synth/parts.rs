@@ -135,6 +135,7 @@ pub fn box_part(id: u32, size_mm: [f64; 3], divisions: [usize; 3]) -> Result<Par
             discrete: vec![flip([1.0, -1.0, -1.0]), flip([-1.0, 1.0, -1.0]), flip([-1.0, -1.0, 1.0])],
             continuous: vec![],
         },
+        missing: Vec::new(),
     };
     Ok(Part { id, name: "box", mesh, info, volume_mm3: volume, smooth_volume_mm3: volume, segments: None })
 }
@@ -236,6 +237,7 @@ pub fn lathe_part(id: u32, name: &'static str, profile: &[[f64; 2]], segments: u
             discrete,
             continuous: vec![ContinuousSymmetry { axis: Vector3::z(), offset_mm: Vector3::zeros() }],
         },
+        missing: Vec::new(),
     };
     Ok(Part {
         id,

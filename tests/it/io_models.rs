@@ -658,7 +658,8 @@ fn models_info_errors_name_file_object_and_field() {
         err(&good.replace("201.404", "\"big\"")),
         r#"models_info.json: obj 5: field "diameter": expected a number, got a string"#
     );
-    assert_contains(&err(&good.replace("\"min_y\": -2, ", "")), &["obj 5", "\"min_y\"", "missing"]);
+    // A missing bounding-box field is computed from the mesh (issue 12 item 22); a missing diameter is an error.
+    assert_contains(&err(&good.replace("\"diameter\": 201.404, ", "")), &["obj 5", "\"diameter\"", "missing"]);
     assert_contains(&err(&good.replace("\"size_z\": 6", "\"size_z\": [6]")), &["obj 5", "\"size_z\"", "number"]);
     assert_contains(&err(&good.replace("\"size_z\": 6", "\"size_z\": -6")), &["obj 5", "\"size_z\"", "negative"]);
     assert_contains(&err(&good.replace("\"5\"", "\"five\"")), &["models_info.json", "five", "object id"]);
