@@ -231,6 +231,18 @@ fn models_info_duplicate_keys_are_errors() {
     assert_contains(&e, &["models_info.json", "duplicate key \"diameter\" in \"1\""]);
 }
 
+#[test]
+fn models_info_diameter_of_zero_is_an_error_naming_file_and_object() {
+    use posemble::io::models_info::read_models_info;
+    let dir = common::tmp_dir("models_info_diameter_zero");
+    let p = dir.join("models_info.json");
+    for d in ["0", "0.0", "-0.0"] {
+        std::fs::write(&p, format!(r#"{{"7": {}}}"#, ENTRY.replace("1.5", d))).unwrap();
+        let e = read_models_info(&p).expect_err("a diameter of 0").to_string();
+        assert_contains(&e, &["models_info.json", "7", "diameter", "> 0"]);
+    }
+}
+
 /// A tetrahedron with vertices (0,0,0), (10,0,0), (0,20,0), (0,0,30) mm.
 fn tetra() -> posemble::geometry::Mesh {
     posemble::geometry::Mesh {
