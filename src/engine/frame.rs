@@ -67,8 +67,9 @@ impl Engine<'_> {
     }
 
     /// Runs the ensemble on one image. `frame_id` keys the random streams (use a different id per image of a data
-    /// set; the same id, seed and input give the same poses). Detections that cannot be run (unknown object, box
-    /// outside the image, no true pose for the simulated source) get a result with a `reason`, never an error;
+    /// set; the same id, seed and input give the same poses). Detections that cannot be run (a box with w or h ≤ 0,
+    /// unknown object, box outside the image, no true pose for the simulated source) get a result with a `reason`,
+    /// never an error;
     /// malformed input (NaN K, image/depth size mismatch) is an error.
     pub fn estimate_frame(
         &self,
@@ -110,6 +111,10 @@ impl Engine<'_> {
         let mut runnable: Vec<usize> = Vec::new();
         let mut crops_rgb: Vec<Vec<u8>> = vec![Vec::new(); detections.len()];
         for (i, d) in detections.iter().enumerate() {
+            if let Some(why) = d.degenerate_box_reason() {
+                results[i].reason = Some(why);
+                continue;
+            }
             if !self.objects.contains_key(&d.obj_id) {
                 results[i].reason = Some(format!("obj_id {} is not one of the engine's objects", d.obj_id));
                 continue;

@@ -20,6 +20,25 @@ pub struct Detection {
     pub gt_pose: Option<Pose>,
 }
 
+impl Detection {
+    /// Why this detection's box cannot be cropped (non-finite numbers, or a width or height ≤ 0, e.g. the
+    /// `bbox_visib` [-1, -1, -1, -1] of an instance that is not visible); None for a usable box. The engine gives
+    /// such a detection this reason, so every caller (dataset runner, library, Python) gets the same one.
+    pub fn degenerate_box_reason(&self) -> Option<String> {
+        let b = self.bbox_xywh_px;
+        if b.iter().any(|x| !x.is_finite()) {
+            return Some(format!("the box [x, y, w, h] = {b:?} px has a non-finite number: nothing to crop"));
+        }
+        if b[2] <= 0.0 || b[3] <= 0.0 {
+            return Some(format!(
+                "the box [x, y, w, h] = {b:?} px has a width or height <= 0 (for a GT crop: the instance is not \
+                 visible): nothing to crop"
+            ));
+        }
+        None
+    }
+}
+
 /// What the ensemble saw for one detection (kept when [`EngineConfig::keep_debug`](super::EngineConfig::keep_debug)).
 #[derive(Clone, Debug)]
 pub struct DetectionDebug {

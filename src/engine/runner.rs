@@ -179,8 +179,8 @@ pub fn run_images(ds: &BopDataset) -> Result<Vec<(u32, u32)>> {
 }
 
 /// One image's detections with their GT instance ids (when matched). GT crops include instances whose
-/// `bbox_visib` has a width or height ≤ 0 (not visible): [`estimate_image`] gives those a reason instead of
-/// dropping them silently.
+/// `bbox_visib` has a width or height ≤ 0 (not visible): [`Engine::estimate_frame`] gives those a reason instead
+/// of dropping them silently.
 pub fn image_detections(
     ds: &BopDataset,
     scene: &crate::io::bop::Scene,
@@ -235,58 +235,6 @@ pub fn image_detections(
         }
     }
     Ok((dets, ids))
-}
-
-/// Why a detection's box cannot be cropped before it reaches the engine (non-finite numbers, or a width or height
-/// ≤ 0, e.g. the `bbox_visib` [-1, -1, -1, -1] of an instance that is not visible); None for a usable box.
-pub fn degenerate_box_reason(d: &Detection) -> Option<String> {
-    let b = d.bbox_xywh_px;
-    if b.iter().any(|x| !x.is_finite()) {
-        return Some(format!("the box [x, y, w, h] = {b:?} px has a non-finite number: nothing to crop"));
-    }
-    if b[2] <= 0.0 || b[3] <= 0.0 {
-        return Some(format!(
-            "the box [x, y, w, h] = {b:?} px has a width or height <= 0 (for a GT crop: the instance is not \
-             visible): nothing to crop"
-        ));
-    }
-    None
-}
-
-/// [`Engine::estimate_frame`] on the detections with a usable box; each detection with a degenerate box
-/// ([`degenerate_box_reason`]) gets a result with that reason, in its place. Every command that runs dataset
-/// detections goes through here.
-pub fn estimate_image(
-    engine: &Engine,
-    frame: u64,
-    rgb: &image::RgbImage,
-    k: &crate::Intrinsics,
-    dets: &[Detection],
-    depth: Option<&crate::io::bop::DepthImage>,
-) -> Result<ImageResult> {
-    let reasons: Vec<Option<String>> = dets.iter().map(degenerate_box_reason).collect();
-    let usable: Vec<Detection> = dets.iter().zip(&reasons).filter(|(_, r)| r.is_none()).map(|(d, _)| *d).collect();
-    let mut r = engine.estimate_frame(frame, rgb, k, &usable, depth)?;
-    if usable.len() == dets.len() {
-        return Ok(r);
-    }
-    let mut ran = std::mem::take(&mut r.detections).into_iter();
-    for (d, reason) in dets.iter().zip(reasons) {
-        let res = match reason {
-            None => ran.next().ok_or_else(|| Error::invalid("engine", "fewer results than detections"))?,
-            Some(reason) => super::DetectionResult {
-                detection: *d,
-                crop: None,
-                members: Vec::new(),
-                member_poses: Vec::new(),
-                ensemble: None,
-                reason: Some(reason),
-                debug: None,
-            },
-        };
-        r.detections.push(res);
-    }
-    Ok(r)
 }
 
 /// The detections file of `source` grouped by (scene, image); empty for GT crops.
@@ -440,7 +388,7 @@ pub fn run_dataset(
             None
         };
         let (dets, gt_ids) = image_detections(&ds, scene, im_id, &cfg.detections, &file_dets)?;
-        let r = estimate_image(engine, frame_id(scene_id, im_id), &rgb, &cam.k, &dets, depth.as_ref())?;
+        let r = engine.estimate_frame(frame_id(scene_id, im_id), &rgb, &cam.k, &dets, depth.as_ref())?;
         timings.accumulate(&r.timings);
         let line = image_json(scene_id, im_id, &r, &gt_ids, members);
         writeln!(out, "{line}").map_err(|e| Error::io(&jsonl, e))?;

@@ -6,7 +6,7 @@
 use crate::common;
 use crate::gpu_shared::{ctx, renderer};
 use posemble::bop::eval::{evaluate, EvalConfig};
-use posemble::engine::runner::{estimate_image, run_dataset, DetectionSource, RunConfig, RunSummary};
+use posemble::engine::runner::{run_dataset, DetectionSource, RunConfig, RunSummary};
 use posemble::engine::{Detection, Engine, EngineConfig, MemberSource, SimulatedEnsemble};
 use posemble::io::bop::{self as bio, BopDataset, CameraEntry, DepthImage, GtEntry, GtInfo, Target};
 use posemble::io::models::ModelSet;
@@ -252,7 +252,7 @@ fn a_zero_width_detection_gets_an_accurate_reason() {
     let rgb = image::RgbImage::new(W, H);
     let d = |b: [f64; 4]| Detection { obj_id: 1, bbox_xywh_px: b, score: 0.5, gt_pose: None };
     let dets = [d([10.0, 10.0, 0.0, 5.0]), d([10.0, 10.0, 5.0, -3.0]), d([10.0, 10.0, 8.0, 8.0])];
-    let r = estimate_image(&e, 1, &rgb, &k, &dets, None).expect("estimate");
+    let r = e.estimate_frame(1, &rgb, &k, &dets, None).expect("estimate");
     assert_eq!(r.detections.len(), 3);
     for (i, (got, want)) in r.detections.iter().zip(&dets).take(2).enumerate() {
         let reason = got.reason.as_deref().unwrap_or("");
