@@ -8,6 +8,13 @@ use super::weights::*;
 use crate::rng::CounterRng;
 use std::collections::BTreeMap;
 
+/// Most members [`init_ensemble`] writes: deep ensembles use 5–10 members; 64 leaves room for studies of the
+/// ensemble size while keeping the output bounded (each member is a file of 45 MB + 27 MB per object).
+pub const MAX_MEMBERS: usize = 64;
+/// Most objects per member: BOP's largest dataset (HomebrewedDB) has 33 objects; at 64 a member holds 440 M
+/// parameters (1.8 GB as float32).
+pub const MAX_OBJECTS: usize = 64;
+
 struct Draw {
     seed: u64,
     member: u32,
@@ -92,7 +99,8 @@ pub fn init_member(seed: u64, member: u32, n_objects: usize) -> MemberWeights {
     MemberWeights { encoder, decoders, heads, sirens }
 }
 
-/// Writes `n_members` freshly initialised members as `DIR/member_{i:02}.safetensors`; returns their paths.
+/// Writes `n_members` freshly initialised members as `DIR/member_{i:02}.safetensors`; returns their paths. The same
+/// arguments give byte-identical files. `n_members` ≤ [`MAX_MEMBERS`], `n_objects` ≤ [`MAX_OBJECTS`], both ≥ 1.
 pub fn init_ensemble(
     dir: impl AsRef<std::path::Path>,
     n_members: usize,
@@ -100,6 +108,12 @@ pub fn init_ensemble(
     seed: u64,
 ) -> crate::Result<Vec<std::path::PathBuf>> {
     let dir = dir.as_ref();
+    if !(1..=MAX_MEMBERS).contains(&n_members) {
+        return Err(crate::Error::invalid("members", format!("{n_members}: must be 1 to {MAX_MEMBERS} (MAX_MEMBERS)")));
+    }
+    if !(1..=MAX_OBJECTS).contains(&n_objects) {
+        return Err(crate::Error::invalid("objects", format!("{n_objects}: must be 1 to {MAX_OBJECTS} (MAX_OBJECTS)")));
+    }
     std::fs::create_dir_all(dir).map_err(|e| crate::Error::io(dir, e))?;
     (0..n_members)
         .map(|m| {

@@ -2,7 +2,11 @@
 //! names (spec surfemb.md §1.5). Files: safetensors (read and written) and PyTorch `.ckpt` zip archives (read, via
 //! [`super::torch_ckpt`]). Every tensor is checked for its key, its shape and finite values.
 
+mod safetensors_io;
+
 use crate::{Error, Result};
+use safetensors_io::regular_file;
+pub use safetensors_io::{read_safetensors, write_safetensors};
 use std::collections::BTreeMap;
 use std::path::Path;
 
@@ -456,51 +460,13 @@ impl MemberWeights {
     }
 }
 
-/// Reads a safetensors file (float32 tensors; other dtypes are errors naming the key).
-pub fn read_safetensors(path: impl AsRef<Path>) -> Result<StateDict> {
-    let path = path.as_ref();
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| Error::parse(path, "header", e.to_string()))?;
-    let mut sd = StateDict::new();
-    for (name, view) in st.tensors() {
-        let data: Vec<f32> = match view.dtype() {
-            safetensors::Dtype::F32 => {
-                view.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
-            }
-            safetensors::Dtype::F64 => {
-                view.data().chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().unwrap_or([0; 8])) as f32).collect()
-            }
-            safetensors::Dtype::I64 if name.ends_with("num_batches_tracked") => {
-                vec![0.0; view.shape().iter().product()]
-            }
-            d => return Err(Error::parse(path, name, format!("dtype {d:?} (float32 expected)"))),
-        };
-        sd.insert(name, Tensor { shape: view.shape().to_vec(), data });
-    }
-    Ok(sd)
-}
-
-/// Writes float32 tensors as safetensors (keys sorted), with `metadata` in the header.
-pub fn write_safetensors(path: impl AsRef<Path>, sd: &StateDict, metadata: BTreeMap<String, String>) -> Result<()> {
-    let path = path.as_ref();
-    let mut views = Vec::new();
-    for (k, t) in sd {
-        let bytes: &[u8] = bytemuck::cast_slice(&t.data);
-        let v = safetensors::tensor::TensorView::new(safetensors::Dtype::F32, t.shape.clone(), bytes)
-            .map_err(|e| Error::invalid(format!("tensor {k}"), e.to_string()))?;
-        views.push((k.clone(), v));
-    }
-    let meta: std::collections::HashMap<String, String> = metadata.into_iter().collect();
-    safetensors::serialize_to_file(views, Some(meta), path).map_err(|e| Error::parse(path, "write", e.to_string()))
-}
-
 /// Reads a state dict from a `.safetensors` file or a PyTorch checkpoint (zip), chosen by the file's magic bytes.
 pub fn read_state_dict(path: impl AsRef<Path>) -> Result<StateDict> {
     let path = path.as_ref();
     let mut head = [0u8; 4];
     {
         use std::io::Read;
-        let mut f = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+        let (mut f, _) = regular_file(path)?;
         let n = f.read(&mut head).map_err(|e| Error::io(path, e))?;
         if n < 4 {
             return Err(Error::parse(

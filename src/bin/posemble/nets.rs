@@ -2,7 +2,7 @@
 
 use anyhow::{Context, Result};
 use posemble::gpu::GpuContext;
-use posemble::io::npy::{read_npy_f32, write_npy_f32};
+use posemble::io::npy::write_npy_f32;
 use posemble::nets::{init, normalize_rgb, weights, Crop, CropOutput, Ensemble};
 use posemble::Error;
 use serde_json::{json, Value};
@@ -10,8 +10,14 @@ use std::path::{Path, PathBuf};
 
 /// Writes N freshly initialised members (paper's initialisation) as safetensors.
 pub fn init_ensemble(members: usize, objects: usize, seed: u64, out: &Path) -> Result<Value> {
-    if members == 0 || objects == 0 {
-        anyhow::bail!("--members and --objects must be > 0");
+    if !(1..=init::MAX_MEMBERS).contains(&members) {
+        anyhow::bail!(
+            "--members {members}: must be 1 to {} (each member is a file of 45 MB + 27 MB per object)",
+            init::MAX_MEMBERS
+        );
+    }
+    if !(1..=init::MAX_OBJECTS).contains(&objects) {
+        anyhow::bail!("--objects {objects}: must be 1 to {} (BOP's largest dataset has 33 objects)", init::MAX_OBJECTS);
     }
     let paths = init::init_ensemble(out, members, objects, seed)?;
     let params = init::init_member(seed, 0, objects).parameter_count();
@@ -35,13 +41,7 @@ fn read_input(image: Option<&Path>, input: Option<&Path>) -> Result<(Vec<f32>, u
             }
             Ok((normalize_rgb(&img), img.width() as usize))
         }
-        (None, Some(p)) => {
-            let (shape, v) = read_npy_f32(p)?;
-            if shape.len() != 3 || shape[0] != 3 || shape[1] != shape[2] {
-                return Err(Error::parse(p, "shape", format!("{shape:?}: expected (3, H, H)")).into());
-            }
-            Ok((v, shape[1]))
-        }
+        (None, Some(p)) => Ok(posemble::io::npy::read_npy_crop_f32(p)?),
         _ => anyhow::bail!("give exactly one of --image and --input"),
     }
 }
@@ -90,10 +90,8 @@ pub fn forward(
 
 /// Key-net forward of normalised points through every member.
 pub fn keys(weights: &[PathBuf], object: usize, points: &Path, out: &Path) -> Result<Value> {
-    let (shape, p) = read_npy_f32(points)?;
-    if shape.len() != 2 || shape[1] != 3 {
-        return Err(Error::parse(points, "shape", format!("{shape:?}: expected (n, 3)")).into());
-    }
+    let (p, n_points) = posemble::io::npy::read_npy_points_f32(points)?;
+    let shape = [n_points, 3];
     let ctx = GpuContext::shared()?;
     let (ens, paths) = load(ctx, weights)?;
     let bufs = ens.keys(ctx, object, &p)?;
