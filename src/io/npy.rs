@@ -7,7 +7,7 @@
 //! an error, not a silent conversion. Shape/length mismatches are [`Error::shape`].
 
 use crate::{Error, Result};
-use std::io::{BufReader, BufWriter, Write};
+use std::io::{BufReader, BufWriter, Read, Write};
 use std::path::Path;
 
 /// Element types this module reads and writes; `DESCR` is NumPy's little-endian dtype string, for messages.
@@ -34,6 +34,63 @@ impl NpyElement for i32 {
 
 fn product(shape: &[usize]) -> Option<usize> {
     shape.iter().try_fold(1usize, |a, &d| a.checked_mul(d))
+}
+
+/// The longest header accepted (format 1.0 allows 65 535 bytes; 2.0/3.0 headers this long hold nothing real).
+pub const MAX_HEADER_BYTES: usize = 1 << 20;
+/// The deepest bracket nesting accepted in a header: `{'shape': (…)}` is 2, a structured dtype's list of tuples 4.
+pub const MAX_HEADER_NESTING: usize = 4;
+
+/// Checks the header's frame before npyz parses it: magic, version, a length within the file and
+/// [`MAX_HEADER_BYTES`], and bracket nesting ≤ [`MAX_HEADER_NESTING`] (npyz's literal parser takes time exponential
+/// in the nesting depth: a 193-byte header of 70 nested `[` ran for minutes).
+fn check_header(path: &Path, mut file: impl std::io::Read) -> Result<()> {
+    let bad = |msg: String| Error::parse(path, "header", msg);
+    let mut head = [0u8; 12];
+    let mut got = 0;
+    while got < head.len() {
+        match file.read(&mut head[got..]).map_err(|e| Error::io(path, e))? {
+            0 => break,
+            n => got += n,
+        }
+    }
+    if got < 10 || &head[..6] != b"\x93NUMPY" {
+        return Err(bad("not a .npy file (no \\x93NUMPY magic)".into()));
+    }
+    let (len, start) = match head[6] {
+        1 => (u16::from_le_bytes([head[8], head[9]]) as usize, 10),
+        2 | 3 if got == 12 => (u32::from_le_bytes([head[8], head[9], head[10], head[11]]) as usize, 12),
+        v => return Err(bad(format!("format version {v}.{} (1.0, 2.0 or 3.0 expected)", head[7]))),
+    };
+    if len > MAX_HEADER_BYTES {
+        return Err(bad(format!("{len} bytes long, more than the {MAX_HEADER_BYTES} accepted")));
+    }
+    let mut text = head[start..got].to_vec();
+    text.truncate(len);
+    let rest = len - text.len();
+    let mut tail = Vec::new();
+    file.take(rest as u64).read_to_end(&mut tail).map_err(|e| Error::io(path, e))?;
+    if tail.len() < rest {
+        return Err(bad(format!("truncated: the header says {len} bytes, the file ends before")));
+    }
+    text.extend_from_slice(&tail);
+    let (mut depth, mut quote) = (0usize, None::<u8>);
+    for &c in &text {
+        match (quote, c) {
+            (Some(q), c) if c == q => quote = None,
+            (Some(_), _) => {}
+            (None, b'\'' | b'"') => quote = Some(c),
+            (None, b'(' | b'[' | b'{') => {
+                depth += 1;
+                if depth > MAX_HEADER_NESTING {
+                    return Err(bad(format!("brackets nested deeper than {MAX_HEADER_NESTING}")));
+                }
+            }
+            (None, b')' | b']' | b'}') => depth = depth.saturating_sub(1),
+            _ => {}
+        }
+    }
+    Ok(())
 }
 
 /// Writes `data` (row-major, C order) with the given shape; errors when the shape's product ≠ `data.len()`.
@@ -67,7 +124,9 @@ pub fn write_npy<T: NpyElement>(path: impl AsRef<Path>, shape: &[usize], data: &
 /// both dtypes.
 pub fn read_npy<T: NpyElement>(path: impl AsRef<Path>) -> Result<(Vec<usize>, Vec<T>)> {
     let path = path.as_ref();
-    let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    let mut file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    check_header(path, &mut file)?;
+    std::io::Seek::rewind(&mut file).map_err(|e| Error::io(path, e))?;
     let npy = npyz::NpyFile::new(BufReader::new(file)).map_err(|e| Error::parse(path, "header", e.to_string()))?;
     let shape: Vec<usize> = npy
         .shape()

@@ -187,7 +187,10 @@ fn calibrate_prints_every_metric_and_draws_the_diagram() {
     std::fs::write(&csv, "y_pred,y_std,y_true\n1,0.1,1.5\n2,0,3\n").unwrap();
     let (code, _, err) = posemble(&["calibrate", "--input", csv.to_str().unwrap()]);
     assert_eq!(code, 1);
-    assert!(err.contains("y_std[1]") && err.contains("> 0"), "{err}");
+    assert!(
+        err.contains("pred.csv") && err.contains("line 3") && err.contains("y_std") && err.contains("> 0"),
+        "{err}"
+    );
     std::fs::write(&csv, "y_pred,sigma,y_true\n1,0.1,1.5\n").unwrap();
     let (code, _, err) = posemble(&["calibrate", "--input", csv.to_str().unwrap()]);
     assert!(code == 1 && err.contains("y_std"), "{err}");
