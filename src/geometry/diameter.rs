@@ -10,7 +10,7 @@
 //! |w|² + 2·Σ|w·e_k|·h_k + Σh_k² for w = p − c (the box's farthest corner): along the line of sight a thin node (a
 //! patch of a curved surface seen from its antipode) contributes only its thickness, so even points on a sphere,
 //! where every point is on the convex hull and the filter keeps all of them, take about ten node pairs and a few
-//! dozen distances per point. Comparisons are lowered by [`REL_SLACK`] and [`ABS_SLACK`] to cover rounding, and
+//! dozen distances per point. Comparisons are lowered by `REL_SLACK` and `ABS_SLACK` (1e-12) to cover rounding, and
 //! pairs are measured exactly as the brute force does, so the result is bit-identical to it.
 
 use crate::{Error, Result};
