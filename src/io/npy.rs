@@ -42,9 +42,10 @@ pub const MAX_HEADER_BYTES: usize = 1 << 20;
 pub const MAX_HEADER_NESTING: usize = 4;
 
 /// Checks the header's frame before npyz parses it: magic, version, a length within the file and
-/// [`MAX_HEADER_BYTES`], and bracket nesting ≤ [`MAX_HEADER_NESTING`] (npyz's literal parser takes time exponential
-/// in the nesting depth: a 193-byte header of 70 nested `[` ran for minutes).
-fn check_header(path: &Path, mut file: impl std::io::Read) -> Result<()> {
+/// [`MAX_HEADER_BYTES`], bracket nesting ≤ [`MAX_HEADER_NESTING`] (npyz's literal parser takes time exponential
+/// in the nesting depth: a 193-byte header of 70 nested `[` ran for minutes), and a shape whose element count
+/// fits in the file (both found by `fuzz/` npy).
+fn check_header(path: &Path, mut file: impl std::io::Read, file_len: Option<u64>) -> Result<()> {
     let bad = |msg: String| Error::parse(path, "header", msg);
     let mut head = [0u8; 12];
     let mut got = 0;
@@ -90,6 +91,26 @@ fn check_header(path: &Path, mut file: impl std::io::Read) -> Result<()> {
             _ => {}
         }
     }
+    // npyz multiplies the shape's dimensions unchecked (a panic under overflow checks, a wrapped length
+    // otherwise): every element takes at least a byte, so the product must not exceed the file's length.
+    let text = String::from_utf8_lossy(&text);
+    if let Some(dims) =
+        text.split_once("'shape'").and_then(|(_, r)| r.split_once('(')).and_then(|(_, r)| r.split_once(')'))
+    {
+        let file_bytes = file_len.unwrap_or(u64::MAX);
+        let mut n: u64 = 1;
+        for d in dims.0.split(',').map(str::trim).filter(|d| !d.is_empty()) {
+            let Ok(d) = d.parse::<u64>() else { break };
+            n = n.saturating_mul(d);
+        }
+        if n > file_bytes {
+            return Err(Error::parse(
+                path,
+                "shape",
+                format!("({}) has {n} elements or more, but the file has {file_bytes} B", dims.0.trim()),
+            ));
+        }
+    }
     Ok(())
 }
 
@@ -125,7 +146,8 @@ pub fn write_npy<T: NpyElement>(path: impl AsRef<Path>, shape: &[usize], data: &
 pub fn read_npy<T: NpyElement>(path: impl AsRef<Path>) -> Result<(Vec<usize>, Vec<T>)> {
     let path = path.as_ref();
     let mut file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
-    check_header(path, &mut file)?;
+    let file_len = file.metadata().ok().filter(|m| m.is_file()).map(|m| m.len());
+    check_header(path, &mut file, file_len)?;
     std::io::Seek::rewind(&mut file).map_err(|e| Error::io(path, e))?;
     let npy = npyz::NpyFile::new(BufReader::new(file)).map_err(|e| Error::parse(path, "header", e.to_string()))?;
     let shape: Vec<usize> = npy
