@@ -16,6 +16,14 @@ use scene::{compose_image, SceneConfig, SceneModel};
 use std::collections::BTreeMap;
 use std::path::Path;
 
+/// Most scenes of one synthetic dataset (BOP writes scene ids with 6 digits; this keeps a run to a size that
+/// finishes).
+pub const MAX_SCENES: u64 = 1000;
+/// Most images per scene.
+pub const MAX_IMAGES_PER_SCENE: u64 = 10_000;
+/// Most images in all (scenes × images per scene).
+pub const MAX_IMAGES: u64 = 100_000;
+
 /// What to synthesise.
 #[derive(Clone, Debug)]
 pub struct SynthConfig {
@@ -65,6 +73,17 @@ pub fn synthesize(
     if cfg.scenes == 0 || cfg.images_per_scene == 0 {
         return Err(Error::invalid("synth config", "need at least one scene and one image per scene"));
     }
+    let total = cfg.scenes as u64 * cfg.images_per_scene as u64;
+    if cfg.scenes as u64 > MAX_SCENES || cfg.images_per_scene as u64 > MAX_IMAGES_PER_SCENE || total > MAX_IMAGES {
+        return Err(Error::invalid(
+            "synth config",
+            format!(
+                "{} scenes × {} images = {total}: at most {MAX_SCENES} scenes, {MAX_IMAGES_PER_SCENE} images per \
+                 scene and {MAX_IMAGES} images in all",
+                cfg.scenes, cfg.images_per_scene
+            ),
+        ));
+    }
     if !(cfg.depth_scale > 0.0 && cfg.depth_scale.is_finite()) {
         return Err(Error::invalid("depth_scale", format!("must be > 0, got {}", cfg.depth_scale)));
     }
@@ -78,7 +97,7 @@ pub fn synthesize(
     write_camera_json(&out_dir.join("camera.json"), cfg)?;
 
     let (w, h) = (cfg.scene.width, cfg.scene.height);
-    let total = cfg.scenes * cfg.images_per_scene;
+    let total = total as u32; // ≤ MAX_IMAGES
     let mut summary = SynthSummary { scenes: cfg.scenes, ..Default::default() };
     let mut targets = Vec::new();
     for scene_id in 1..=cfg.scenes {

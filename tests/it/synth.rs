@@ -167,6 +167,14 @@ fn bad_synth_config_is_an_error() {
     let mut cfg = small_config(1);
     cfg.depth_scale = 0.0;
     assert!(synthesize(ctx(), renderer(), &models, &cfg, &out, |_, _| {}).is_err());
+    // Counts past the library's bounds (their product also overflows u32) are refused before any work.
+    let mut cfg = small_config(1);
+    (cfg.scenes, cfg.images_per_scene) = (u32::MAX, u32::MAX);
+    let e = synthesize(ctx(), renderer(), &models, &cfg, &out, |_, _| {}).unwrap_err();
+    assert!(e.to_string().contains("at most 1000 scenes"), "{e}");
+    (cfg.scenes, cfg.images_per_scene) = (20, 10_000);
+    let e = synthesize(ctx(), renderer(), &models, &cfg, &out, |_, _| {}).unwrap_err();
+    assert!(e.to_string().contains("100000 images in all"), "{e}");
     let _ = bop::read_targets(out.join("test_targets_bop19.json")); // no targets are written on error
 }
 

@@ -308,11 +308,10 @@ fn run(cli: Cli) -> Result<Value> {
     }
 }
 
+use posemble::synth::MAX_SCENES as MAX_SYNTH_SCENES;
 /// Bounds of `synth`'s arguments. BOP writes scene and image ids with 6 digits; these keep a run to a size
 /// that finishes (100 000 images) and each image's objects to what one render holds.
-const MAX_SYNTH_SCENES: u64 = 1000;
-const MAX_SYNTH_IMAGES_PER_SCENE: u64 = 10_000;
-const MAX_SYNTH_IMAGES: u64 = 100_000;
+use posemble::synth::{MAX_IMAGES as MAX_SYNTH_IMAGES, MAX_IMAGES_PER_SCENE as MAX_SYNTH_IMAGES_PER_SCENE};
 const MAX_SYNTH_OBJECTS_PER_IMAGE: u64 = 64;
 const MAX_SYNTH_SIDE_PX: u64 = 4096;
 
