@@ -212,7 +212,9 @@ fn parse_one(ctx: &Ctx, obj: &Map<String, Value>, need_diameter: bool) -> Result
     let (diameter_mm, min_mm, size_mm) = (d?, [min_x?, min_y?, min_z?], [size_x?, size_y?, size_z?]);
     // Every BOP threshold is a fraction of the diameter: a given diameter must be a length > 0.
     if !missing.contains(&"diameter") && diameter_mm <= 0.0 {
-        return Err(ctx.err("diameter", format!("{diameter_mm} is not a length > 0 (BOP's thresholds are fractions of it)")));
+        return Err(
+            ctx.err("diameter", format!("{diameter_mm} is not a length > 0 (BOP's thresholds are fractions of it)"))
+        );
     }
     for (k, axis) in ["x", "y", "z"].iter().enumerate() {
         if size_mm[k] < 0.0 {
