@@ -107,24 +107,35 @@ pub fn write_scene_camera(path: impl AsRef<Path>, cameras: &CameraMap) -> Result
 
 /// Reads `scene_gt.json`: per image a list of {obj_id, cam_R_m2c, cam_t_m2c}; R is checked for orthonormality.
 pub fn read_scene_gt(path: impl AsRef<Path>) -> Result<GtMap> {
-    let path = path.as_ref();
+    read_per_image_lists(path.as_ref(), "GT", "an object with obj_id, cam_R_m2c, cam_t_m2c", |ctx, obj| {
+        let obj_id = get_u32(ctx, "obj_id", field(ctx, obj, "obj_id")?)?;
+        let r = get_f64s(ctx, "cam_R_m2c", field(ctx, obj, "cam_R_m2c")?, 9)?;
+        let t = get_f64s(ctx, "cam_t_m2c", field(ctx, obj, "cam_t_m2c")?, 3)?;
+        let pose = Pose::from_bop(&r, &t).map_err(|e| ctx.wrap("cam_R_m2c", e))?;
+        Ok(GtEntry { obj_id, pose })
+    })
+}
+
+/// The frame scene_gt.json and scene_gt_info.json share: per image key a list (gt order) of objects, each parsed by
+/// `entry` with a context naming the file, image and gt index.
+fn read_per_image_lists<T>(
+    path: &Path,
+    what: &str,
+    expected: &str,
+    entry: impl Fn(&Ctx, &serde_json::Map<String, serde_json::Value>) -> Result<T>,
+) -> Result<BTreeMap<u32, Vec<T>>> {
     let root = read_json(path)?;
     let mut out = BTreeMap::new();
     for (im_id, v) in keyed_by_image(path, &root)? {
         let list = v.as_array().ok_or_else(|| {
-            Error::parse(path, format!("image \"{im_id}\""), format!("expected a list of GT, got {}", describe(v)))
+            Error::parse(path, format!("image \"{im_id}\""), format!("expected a list of {what}, got {}", describe(v)))
         })?;
-        let mut gts = Vec::with_capacity(list.len());
+        let mut entries = Vec::with_capacity(list.len());
         for (gt_id, g) in list.iter().enumerate() {
             let ctx = Ctx { path, loc: format!("image \"{im_id}\", gt {gt_id}") };
-            let obj = as_object(&ctx, g, "an object with obj_id, cam_R_m2c, cam_t_m2c")?;
-            let obj_id = get_u32(&ctx, "obj_id", field(&ctx, obj, "obj_id")?)?;
-            let r = get_f64s(&ctx, "cam_R_m2c", field(&ctx, obj, "cam_R_m2c")?, 9)?;
-            let t = get_f64s(&ctx, "cam_t_m2c", field(&ctx, obj, "cam_t_m2c")?, 3)?;
-            let pose = Pose::from_bop(&r, &t).map_err(|e| ctx.wrap("cam_R_m2c", e))?;
-            gts.push(GtEntry { obj_id, pose });
+            entries.push(entry(&ctx, as_object(&ctx, g, expected)?)?);
         }
-        out.insert(im_id, gts);
+        out.insert(im_id, entries);
     }
     Ok(out)
 }
@@ -155,33 +166,21 @@ pub fn write_scene_gt(path: impl AsRef<Path>, gt: &GtMap) -> Result<()> {
 
 /// Reads `scene_gt_info.json`: per image a list (gt order) of boxes, pixel counts and visib_fract ∈ [0, 1].
 pub fn read_scene_gt_info(path: impl AsRef<Path>) -> Result<GtInfoMap> {
-    let path = path.as_ref();
-    let root = read_json(path)?;
-    let mut out = BTreeMap::new();
-    for (im_id, v) in keyed_by_image(path, &root)? {
-        let list = v.as_array().ok_or_else(|| {
-            Error::parse(path, format!("image \"{im_id}\""), format!("expected a list of GT info, got {}", describe(v)))
-        })?;
-        let mut infos = Vec::with_capacity(list.len());
-        for (gt_id, g) in list.iter().enumerate() {
-            let ctx = Ctx { path, loc: format!("image \"{im_id}\", gt {gt_id}") };
-            let obj = as_object(&ctx, g, "an object with bbox_obj, bbox_visib, px_count_*, visib_fract")?;
-            let visib_fract = get_f64(&ctx, "visib_fract", field(&ctx, obj, "visib_fract")?)?;
-            if !(0.0..=1.0).contains(&visib_fract) {
-                return Err(ctx.err("visib_fract", format!("must be in [0, 1], got {visib_fract}")));
-            }
-            infos.push(GtInfo {
-                bbox_obj: get_i32x4(&ctx, "bbox_obj", field(&ctx, obj, "bbox_obj")?)?,
-                bbox_visib: get_i32x4(&ctx, "bbox_visib", field(&ctx, obj, "bbox_visib")?)?,
-                px_count_all: get_u64(&ctx, "px_count_all", field(&ctx, obj, "px_count_all")?)?,
-                px_count_valid: get_u64(&ctx, "px_count_valid", field(&ctx, obj, "px_count_valid")?)?,
-                px_count_visib: get_u64(&ctx, "px_count_visib", field(&ctx, obj, "px_count_visib")?)?,
-                visib_fract,
-            });
+    let expected = "an object with bbox_obj, bbox_visib, px_count_*, visib_fract";
+    read_per_image_lists(path.as_ref(), "GT info", expected, |ctx, obj| {
+        let visib_fract = get_f64(ctx, "visib_fract", field(ctx, obj, "visib_fract")?)?;
+        if !(0.0..=1.0).contains(&visib_fract) {
+            return Err(ctx.err("visib_fract", format!("must be in [0, 1], got {visib_fract}")));
         }
-        out.insert(im_id, infos);
-    }
-    Ok(out)
+        Ok(GtInfo {
+            bbox_obj: get_i32x4(ctx, "bbox_obj", field(ctx, obj, "bbox_obj")?)?,
+            bbox_visib: get_i32x4(ctx, "bbox_visib", field(ctx, obj, "bbox_visib")?)?,
+            px_count_all: get_u64(ctx, "px_count_all", field(ctx, obj, "px_count_all")?)?,
+            px_count_valid: get_u64(ctx, "px_count_valid", field(ctx, obj, "px_count_valid")?)?,
+            px_count_visib: get_u64(ctx, "px_count_visib", field(ctx, obj, "px_count_visib")?)?,
+            visib_fract,
+        })
+    })
 }
 
 /// Writes `scene_gt_info.json` in the toolkit's layout (deterministic bytes).
