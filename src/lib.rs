@@ -74,6 +74,7 @@ pub mod render;
 pub mod report;
 pub mod rng;
 pub mod synth;
+pub mod train;
 
 pub use engine::{Detection, Engine, EngineConfig, MemberSource, SimulatedEnsemble};
 pub use error::{Error, Result};

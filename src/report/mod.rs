@@ -3,4 +3,5 @@
 
 pub mod finite;
 pub mod font;
+pub mod loss_plot;
 pub mod plots;

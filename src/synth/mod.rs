@@ -2,6 +2,13 @@
 //! backgrounds and light, rendered by [`crate::render`] and written with [`crate::io::bop`]'s writers. The same
 //! seed gives byte-identical files (on the same driver). Also the procedural T-LESS-like parts shipped in
 //! assets/ ([`parts`]).
+//!
+//! Two splits ([`SynthSplit`]): `test` (with test_targets_bop19.json) and `train_pbr`, laid out as a BOP PBR
+//! training set (rgb, depth, mask, mask_visib, scene_gt, scene_gt_info, scene_camera; no targets). A `train_pbr`
+//! scene_camera.json stores K with cx, cy + 0.5 px: BOP's PBR cameras put the pixel origin at the image corner
+//! (SurfEmb issue #15), and SurfEmb's reader (and [`crate::train::dataset`] by default) subtracts 0.5, which gives
+//! back exactly the K the images were rendered with (pixel centres at integers). The dataset-level camera.json
+//! keeps the rendering K.
 
 pub mod parts;
 pub mod scene;
@@ -11,7 +18,7 @@ use crate::io::bop::{self, CameraEntry, CameraMap, DepthImage, GtEntry, GtInfo, 
 use crate::io::models::ModelSet;
 use crate::render::{GpuMesh, Renderer};
 use crate::rng::CounterRng;
-use crate::{Error, Result};
+use crate::{Error, Intrinsics, Result};
 use scene::{compose_image, SceneConfig, SceneModel};
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -24,10 +31,42 @@ pub const MAX_IMAGES_PER_SCENE: u64 = 10_000;
 /// Most images in all (scenes × images per scene).
 pub const MAX_IMAGES: u64 = 100_000;
 
+/// Which BOP split to write.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub enum SynthSplit {
+    /// `test/` plus `test_targets_bop19.json`.
+    #[default]
+    Test,
+    /// `train_pbr/`, a PBR-style training split: no targets, scene_camera K in the PBR corner convention
+    /// (module doc).
+    TrainPbr,
+}
+
+impl SynthSplit {
+    /// The split folder's name.
+    pub fn folder(&self) -> &'static str {
+        match self {
+            SynthSplit::Test => "test",
+            SynthSplit::TrainPbr => "train_pbr",
+        }
+    }
+
+    /// From the folder name (`test` or `train_pbr`).
+    pub fn from_name(name: &str) -> Result<Self> {
+        match name {
+            "test" => Ok(SynthSplit::Test),
+            "train_pbr" => Ok(SynthSplit::TrainPbr),
+            other => Err(Error::invalid("synth split", format!("\"{other}\": expected test or train_pbr"))),
+        }
+    }
+}
+
 /// What to synthesise.
 #[derive(Clone, Debug)]
 pub struct SynthConfig {
-    /// Number of scenes (folders test/000001 …).
+    /// The split to write.
+    pub split: SynthSplit,
+    /// Number of scenes (folders SPLIT/000001 …).
     pub scenes: u32,
     /// Images per scene (ids 1 …).
     pub images_per_scene: u32,
@@ -41,7 +80,14 @@ pub struct SynthConfig {
 
 impl Default for SynthConfig {
     fn default() -> Self {
-        SynthConfig { scenes: 1, images_per_scene: 3, seed: 0, depth_scale: 0.1, scene: SceneConfig::default() }
+        SynthConfig {
+            split: SynthSplit::Test,
+            scenes: 1,
+            images_per_scene: 3,
+            seed: 0,
+            depth_scale: 0.1,
+            scene: SceneConfig::default(),
+        }
     }
 }
 
@@ -58,10 +104,12 @@ pub struct SynthSummary {
     pub targets: u32,
     /// GT instances with visib_fract < 1 (occluded or cut by the border).
     pub occluded_instances: u32,
+    /// GT instances that pass SurfEmb's training filters (visib_fract ≥ 0.1 and px_count_visib ≥ 1024).
+    pub train_filter_passing: u32,
 }
 
-/// Writes a complete BOP dataset into `out_dir` (models/, test/SCENE/…, test_targets_bop19.json, camera.json).
-/// `progress(done, total)` is called after each image.
+/// Writes a complete BOP dataset into `out_dir`: models/, camera.json and SPLIT/SCENE/… (plus
+/// test_targets_bop19.json for the test split). `progress(done, total)` is called after each image.
 pub fn synthesize(
     ctx: &GpuContext,
     renderer: &Renderer,
@@ -101,7 +149,7 @@ pub fn synthesize(
     let mut summary = SynthSummary { scenes: cfg.scenes, ..Default::default() };
     let mut targets = Vec::new();
     for scene_id in 1..=cfg.scenes {
-        let dir = out_dir.join("test").join(format!("{scene_id:06}"));
+        let dir = out_dir.join(cfg.split.folder()).join(format!("{scene_id:06}"));
         for sub in ["rgb", "depth", "mask", "mask_visib"] {
             std::fs::create_dir_all(dir.join(sub)).map_err(|e| Error::io(dir.join(sub), e))?;
         }
@@ -121,6 +169,9 @@ pub fn synthesize(
                     *per_obj.entry(o.obj_id).or_default() += 1;
                 }
                 summary.occluded_instances += (o.visib_fract < 1.0) as u32;
+                summary.train_filter_passing += (o.visib_fract >= bop::IN_DOMAIN_MIN_VISIB_FRACT
+                    && o.px_count_visib >= bop::IN_DOMAIN_MIN_PX_COUNT_VISIB)
+                    as u32;
             }
             summary.instances += img.objects.len() as u32;
             targets.extend(per_obj.into_iter().map(|(obj_id, inst_count)| Target {
@@ -129,10 +180,13 @@ pub fn synthesize(
                 obj_id,
                 inst_count,
             }));
-            cams.insert(
-                im_id,
-                CameraEntry { k: cfg.scene.k, depth_scale: cfg.depth_scale, w2c: None, view_level: None },
-            );
+            let k = match cfg.split {
+                SynthSplit::Test => cfg.scene.k,
+                SynthSplit::TrainPbr => {
+                    Intrinsics { cx: cfg.scene.k.cx + 0.5, cy: cfg.scene.k.cy + 0.5, ..cfg.scene.k }
+                }
+            };
+            cams.insert(im_id, CameraEntry { k, depth_scale: cfg.depth_scale, w2c: None, view_level: None });
             gts.insert(im_id, img.objects.iter().map(|o| GtEntry { obj_id: o.obj_id, pose: o.pose }).collect());
             infos.insert(
                 im_id,
@@ -155,8 +209,10 @@ pub fn synthesize(
         bop::write_scene_gt(dir.join("scene_gt.json"), &gts)?;
         bop::write_scene_gt_info(dir.join("scene_gt_info.json"), &infos)?;
     }
-    summary.targets = targets.len() as u32;
-    bop::write_targets(out_dir.join("test_targets_bop19.json"), &targets)?;
+    if cfg.split == SynthSplit::Test {
+        summary.targets = targets.len() as u32;
+        bop::write_targets(out_dir.join("test_targets_bop19.json"), &targets)?;
+    }
     Ok(summary)
 }
 

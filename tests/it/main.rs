@@ -26,4 +26,6 @@ mod render;
 mod shaders;
 mod synth;
 mod toolkit_equality;
+mod train_augment;
+mod train_data;
 mod uncertainty;

@@ -16,7 +16,7 @@ use posemble::gpu::GpuContext;
 use posemble::io::bop;
 use posemble::io::models::ModelSet;
 use posemble::render::{GpuMesh, RenderItem, RenderOptions, Renderer};
-use posemble::synth::{synthesize, SynthConfig};
+use posemble::synth::{synthesize, SynthConfig, SynthSplit};
 use posemble::{Error, Intrinsics, Pose};
 use serde_json::{json, Value};
 use std::path::{Path, PathBuf};
@@ -58,12 +58,18 @@ enum Cmd {
     },
     /// Writes a synthetic BOP-format dataset rendered from the models of a BOP models folder.
     Synth {
-        /// A BOP models folder: models_info.json and obj_NNNNNN.ply.
+        /// A BOP models folder: models_info.json and obj_NNNNNN.ply (default: the shipped T-LESS-like parts,
+        /// assets/models/tless_like).
         #[arg(long)]
-        models: PathBuf,
+        models: Option<PathBuf>,
         /// Output dataset folder (created).
         #[arg(long)]
         out: PathBuf,
+        /// Split to write: `test` (with test_targets_bop19.json) or `train_pbr` (a BOP PBR-style training split
+        /// for `posemble train`: rgb, depth, mask, mask_visib, scene_gt[_info], scene_camera with the PBR
+        /// corner-origin K; the summary counts the instances passing SurfEmb's filters).
+        #[arg(long, default_value = "test", value_parser = ["test", "train_pbr"])]
+        split: String,
         /// Number of scenes, 1..=1000.
         #[arg(long, default_value_t = 1)]
         scenes: u32,
@@ -278,12 +284,13 @@ fn run(cli: Cli) -> Result<Value> {
         Cmd::Info => Ok(serde_json::to_value(GpuContext::new()?.report())?),
         Cmd::ModelInfo { model } => model_info(&model),
         Cmd::Render { model, camera, pose, out } => render(&model, &camera, &pose, &out),
-        Cmd::Synth { models, out, scenes, images, seed, min_objects, max_objects, width, height } => {
+        Cmd::Synth { models, out, split, scenes, images, seed, min_objects, max_objects, width, height } => {
             check_synth_args(scenes, images, min_objects, max_objects, width, height)?;
-            let mut cfg = SynthConfig { scenes, images_per_scene: images, seed, ..Default::default() };
+            let split = SynthSplit::from_name(&split)?;
+            let mut cfg = SynthConfig { split, scenes, images_per_scene: images, seed, ..Default::default() };
             cfg.scene.objects_per_image = (min_objects, max_objects);
             scale_camera(&mut cfg, width, height)?;
-            synth(&models, &out, &cfg)
+            synth(&models.unwrap_or_else(default_models), &out, &cfg)
         }
         Cmd::Calibrate(a) => calibration::calibrate(&a),
         Cmd::EnsembleStats(a) => calibration::ensemble_stats_cmd(&a),
@@ -456,6 +463,7 @@ pub fn synth(models_dir: &Path, out: &Path, cfg: &SynthConfig) -> Result<Value> 
     bar.finish_and_clear();
     Ok(json!({
         "out": out,
+        "split": cfg.split.folder(),
         "adapter": ctx.info.name,
         "seconds": t0.elapsed().as_secs_f64(),
         "summary": summary,
