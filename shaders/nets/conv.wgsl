@@ -40,6 +40,8 @@ struct Params {
 @group(0) @binding(4) var<storage, read_write> y: array<f32>;
 @group(0) @binding(5) var<uniform> prm: Params;
 
+// Tile sizes (src/nets/conv.rs TILE_M, TILE_N), not channel counts: every channel count, pixel count and K comes
+// from `prm`, and tiles past cout, the columns or K are masked, so any width (64·w channels, SIREN hidden h) runs.
 const TM: u32 = 64u;
 const TN: u32 = 64u;
 const TK: u32 = 16u;

@@ -2,7 +2,8 @@
 // `rotate_inputs`: crop b (CHW, `channels` × n × n) → crops 4b + k, k = 0..3, as `utils.rotate_batch` builds them:
 // output pixel (i, j) of rotation k reads source pixel k=0 (i, j), k=1 (n−1−j, i) [flip(x, rows).T],
 // k=2 (n−1−i, n−1−j) [flip both], k=3 (j, n−1−i) [flip(x, cols).T].
-// `average`: head outputs of crops 4b + k (mask plane n², then n² × 12 queries pixel-major; 13·n² per crop),
+// `average`: head outputs of crops 4b + k (mask plane n², then n² × (channels − 1) queries pixel-major;
+// channels·n² per crop, channels = 13 from the host),
 // each rotated back as `rotate_batch_back` does (k=1 reads (j, n−1−i), k=2 (n−1−i, n−1−j), k=3 (n−1−j, i)) and
 // averaged as ((o0 + o1) + o2 + o3) · ¼: mask logits and queries alike (SurfEmb averages logits, not
 // probabilities). Grid: linear workgroup = wg.y · num_workgroups.x + wg.x (see src/gpu/split.rs).
@@ -74,13 +75,14 @@ fn average(
 ) {
     let idx = linear(wg, nwg, tid);
     let np = prm.n * prm.n;
-    let per_crop = 13u * np;
+    let per_crop = prm.channels * np;
+    let emb = prm.channels - 1u;
     if idx >= prm.n_crops * per_crop {
         return;
     }
     let b = idx / per_crop;
     let e = idx - b * per_crop;
-    // Pixel and channel offset of element e: the mask plane first, then 12 queries per pixel.
+    // Pixel and channel offset of element e: the mask plane first, then `emb` queries per pixel.
     var p: u32;
     var base: u32;
     var stride: u32;
@@ -92,10 +94,10 @@ fn average(
         ch = 0u;
     } else {
         let q = e - np;
-        p = q / 12u;
+        p = q / emb;
         base = np;
-        stride = 12u;
-        ch = q - p * 12u;
+        stride = emb;
+        ch = q - p * emb;
     }
     let i = p / prm.n;
     let j = p - i * prm.n;

@@ -64,8 +64,15 @@ pub struct GpuConv {
 }
 
 impl GpuConv {
-    /// Uploads a (folded) convolution.
+    /// Uploads a (folded) convolution of any channel counts; the buffers must match them.
     pub fn upload(ctx: &GpuContext, c: &Conv, label: &str) -> Result<Self> {
+        if c.w.len() != c.cout * c.cin * c.k * c.k || c.b.len() != c.cout {
+            return Err(Error::shape(
+                format!("{label} weights [cout·cin·k·k, cout]"),
+                &[c.cout * c.cin * c.k * c.k, c.cout],
+                &[c.w.len(), c.b.len()],
+            ));
+        }
         Ok(GpuConv {
             cout: c.cout,
             cin: c.cin,
@@ -92,6 +99,12 @@ impl GpuConv {
         (self.out_size(h_in) * self.out_size(w_in) * self.cout * self.cin * self.k * self.k) as u64
     }
 }
+
+/// Output rows (channels) per workgroup of the tiled kernel: conv.wgsl's `TM` (a tile size, not a channel count).
+pub const TILE_M: usize = 64;
+/// Output columns (images × pixels) per workgroup of the tiled kernel, conv.wgsl's `TN`; also the naive kernel's
+/// pixels per workgroup (its `@workgroup_size`).
+pub const TILE_N: usize = 64;
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
@@ -190,11 +203,11 @@ pub fn record_conv(
     // Tiled: column tiles over images × pixels on an (x, z) grid; naive: pixels × channels × images.
     let (entry, name, gx, gy, gz) = match kernel {
         ConvKernel::Tiled => {
-            let tiles = (np * call.n_img).div_ceil(64);
+            let tiles = (np * call.n_img).div_ceil(TILE_N);
             let gz = tiles.div_ceil(max);
-            ("tiled", "nets/conv.tiled", tiles.div_ceil(gz), c.cout.div_ceil(64), gz)
+            ("tiled", "nets/conv.tiled", tiles.div_ceil(gz), c.cout.div_ceil(TILE_M), gz)
         }
-        ConvKernel::Naive => ("naive", "nets/conv.naive", np.div_ceil(64), c.cout, call.n_img),
+        ConvKernel::Naive => ("naive", "nets/conv.naive", np.div_ceil(TILE_N), c.cout, call.n_img),
     };
     let p = Params { grid_x: gx as u32, ..p };
     if gx > max || gy > max || gz > max {

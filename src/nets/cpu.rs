@@ -1,10 +1,11 @@
 //! The f64 reference of every layer kind and of both nets, straight from the definitions (PyTorch semantics):
 //! convolution, BatchNorm applied separately (so the GPU's folding is checked too), ReLU, max-pool 3×3/2 pad 1
 //! (−∞ padding), bilinear ×2 upsampling with align_corners = false, channel concatenation, SIREN sine layers.
-//! Activations are CHW ([`Act`]). Slow by design; tests use small crops.
+//! Activations are CHW ([`Act`]). Every channel count comes from the weights, so any width ([`super::weights::NetShape`])
+//! runs. Slow by design; tests use small crops.
 
 use super::weights::{BasicBlock, BatchNorm, Conv, ConvBn, DecoderWeights, EncoderWeights, Linear, MemberWeights};
-use super::weights::{SirenWeights, SIREN_OMEGA};
+use super::weights::{SirenWeights, EMB_DIM, HEAD_CHANNELS, SIREN_OMEGA};
 
 /// A CHW activation in f64.
 #[derive(Clone, Debug, PartialEq)]
@@ -204,9 +205,9 @@ fn linear(x: &[f64], l: &Linear) -> Vec<f64> {
     (0..l.out_f).map(|o| l.b[o] as f64 + (0..l.in_f).map(|i| l.w[o * l.in_f + i] as f64 * x[i]).sum::<f64>()).collect()
 }
 
-/// SIREN keys of normalised points (n×3 row-major) → n×12 row-major.
+/// SIREN keys of normalised points (n×3 row-major) → n×12 row-major, at the SIREN's own hidden width.
 pub fn siren(s: &SirenWeights, points: &[f32]) -> Vec<f64> {
-    let mut out = Vec::with_capacity(points.len() / 3 * 12);
+    let mut out = Vec::with_capacity(points.len() / 3 * EMB_DIM);
     for p in points.chunks_exact(3) {
         let mut x: Vec<f64> = p.iter().map(|&v| v as f64).collect();
         for l in &s.layers[..3] {
@@ -286,10 +287,10 @@ pub fn rotate_inputs(x: &[f32], channels: usize, n: usize) -> Vec<f32> {
 pub fn rotation_average(x: &[f32], n: usize) -> Vec<f64> {
     let p = n * n;
     let mut out = Vec::with_capacity(x.len() / 4);
-    for four in x.chunks_exact(4 * 13 * p) {
-        let mut acc = vec![0f64; 13 * p];
-        for (k, o) in four.chunks_exact(13 * p).enumerate() {
-            let back = [rotate_back_hwc(&o[..p], 1, n, k), rotate_back_hwc(&o[p..], 12, n, k)].concat();
+    for four in x.chunks_exact(4 * HEAD_CHANNELS * p) {
+        let mut acc = vec![0f64; HEAD_CHANNELS * p];
+        for (k, o) in four.chunks_exact(HEAD_CHANNELS * p).enumerate() {
+            let back = [rotate_back_hwc(&o[..p], 1, n, k), rotate_back_hwc(&o[p..], EMB_DIM, n, k)].concat();
             acc.iter_mut().zip(&back).for_each(|(a, &b)| *a += b as f64);
         }
         out.extend(acc.into_iter().map(|a| a / 4.0));

@@ -1,9 +1,10 @@
-//! The key net on the device: SurfEmb's SIREN 3→256→256→256→12 (spec surfemb.md §2), each layer a 1×1
+//! The key net on the device: SurfEmb's SIREN 3→h→h→h→12 (spec surfemb.md §2; SurfEmb's h is 256, a member's is
+//! read from its weights), each layer a 1×1
 //! "convolution" over a 1×n image of points through the tiled GEMM kernel with the sin(ω·) epilogue; the last
 //! layer writes keys pixel-major, i.e. n×12 row-major. Points are split into chunks that fit one binding.
 
-use super::conv::{record_conv, Activation, ConvCall, ConvKernel, GpuConv, OutLayout};
-use super::weights::{Conv, SirenWeights, EMB_DIM, SIREN_HIDDEN, SIREN_OMEGA};
+use super::conv::{record_conv, Activation, ConvCall, ConvKernel, GpuConv, OutLayout, TILE_N};
+use super::weights::{Conv, SirenWeights, EMB_DIM, SIREN_OMEGA};
 use crate::gpu::{GpuBuffer, GpuContext};
 use crate::{Error, Result};
 
@@ -19,8 +20,9 @@ pub fn normalize_points(points_mm: &[[f64; 3]], center_mm: [f64; 3], radius_mm: 
 }
 
 impl KeyNet {
-    /// Uploads a SIREN.
+    /// Uploads a SIREN of any hidden width (its layers are checked to chain 3→h→h→h→12 first).
     pub fn upload(ctx: &GpuContext, s: &SirenWeights, label: &str) -> Result<Self> {
+        s.check(label)?;
         let layers = s
             .layers
             .iter()
@@ -38,6 +40,11 @@ impl KeyNet {
         self.layers.iter().map(|l| l.bytes()).sum()
     }
 
+    /// The hidden width h (net.0's outputs).
+    pub fn hidden(&self) -> usize {
+        self.layers.first().map_or(0, |l| l.cout)
+    }
+
     /// Multiply-adds per point.
     pub fn macs_per_point(&self) -> u64 {
         self.layers.iter().map(|l| (l.cin * l.cout) as u64).sum()
@@ -45,6 +52,13 @@ impl KeyNet {
 
     /// Keys (n×12 row-major, on the device) of normalised points (n×3 row-major).
     pub fn keys(&self, ctx: &GpuContext, kernel: ConvKernel, points: &[f32]) -> Result<GpuBuffer<f32>> {
+        let out = GpuBuffer::<f32>::zeroed(ctx, "keys", points.len() / 3 * EMB_DIM)?;
+        self.keys_into(ctx, kernel, points, &out)?;
+        Ok(out)
+    }
+
+    /// [`Self::keys`] into a caller's buffer of exactly n×12 floats (tests poison it first).
+    pub fn keys_into(&self, ctx: &GpuContext, kernel: ConvKernel, points: &[f32], out: &GpuBuffer<f32>) -> Result<()> {
         if points.len() % 3 != 0 {
             return Err(Error::shape("key-net points", &[points.len() / 3, 3], &[points.len()]));
         }
@@ -52,17 +66,21 @@ impl KeyNet {
             return Err(Error::invalid("key-net points", format!("non-finite coordinate at flat index {i}")));
         }
         let n = points.len() / 3;
-        let out = GpuBuffer::<f32>::zeroed(ctx, "keys", n * EMB_DIM)?;
+        if out.len() != n * EMB_DIM {
+            return Err(Error::shape(format!("key-net output {}", out.label()), &[n, EMB_DIM], &[out.len()]));
+        }
         if n == 0 {
-            return Ok(out);
+            return Ok(());
         }
         let lim = &ctx.work_limits;
-        let chunk = ((lim.max_binding_bytes / (SIREN_HIDDEN as u64 * 4)) as usize)
-            .min(lim.max_workgroups_per_dim as usize * 64)
+        // The widest activation per point (the hidden width; the 12-D output where h < 12).
+        let width = self.layers.iter().map(|l| l.cout).max().unwrap_or(EMB_DIM);
+        let chunk = ((lim.max_binding_bytes / (width as u64 * 4)) as usize)
+            .min(lim.max_workgroups_per_dim as usize * TILE_N)
             .min(n)
             .max(1);
-        let h0 = GpuBuffer::<f32>::zeroed(ctx, "siren h0", SIREN_HIDDEN * chunk)?;
-        let h1 = GpuBuffer::<f32>::zeroed(ctx, "siren h1", SIREN_HIDDEN * chunk)?;
+        let h0 = GpuBuffer::<f32>::zeroed(ctx, "siren h0", width * chunk)?;
+        let h1 = GpuBuffer::<f32>::zeroed(ctx, "siren h1", width * chunk)?;
         let kc = GpuBuffer::<f32>::zeroed(ctx, "siren keys chunk", EMB_DIM * chunk)?;
         ctx.checked("key net", || -> Result<()> {
             let mut enc = ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("keys") });
@@ -114,7 +132,6 @@ impl KeyNet {
             }
             ctx.queue.submit([enc.finish()]);
             Ok(())
-        })??;
-        Ok(out)
+        })?
     }
 }

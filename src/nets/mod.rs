@@ -18,7 +18,11 @@
 //! crops are grouped by object and processed in chunks small enough that each activation fits one storage
 //! binding and the workspace fits the memory budget ([`Ensemble::with_memory_budget`], default 1 GiB;
 //! [`Ensemble::memory_estimate`] says how a call will be split); intermediate buffers ([`query_net::Workspace`],
-//! about 83 MB per 224² crop) are reused across members, chunks and calls. SurfEmb's 4-rotation test-time
+//! about 83 MB per 224² crop at w = 1) are reused across members, chunks and calls.
+//!
+//! Widths: every member has its own width multiplier w ∈ {1, ½, ¼, ⅛} and SIREN hidden width
+//! ([`weights::NetShape`], read from its tensors); members of different widths may share one ensemble (the
+//! workspace is sized for the widest; every kernel takes its channel counts from the layer it runs). SurfEmb's 4-rotation test-time
 //! ensemble runs on the device too ([`Ensemble::forward_rotation_ensemble_device`], kernels in [`rotate`]).
 //! Keys of an object's surface samples are computed once per member and kept on the device
 //! ([`Ensemble::cache_keys`], [`Ensemble::cached_keys`], [`Ensemble::read_cached_keys`]).
@@ -171,6 +175,8 @@ pub struct Ensemble {
     /// Which convolution kernel runs.
     pub kernel: ConvKernel,
     n_objects: usize,
+    /// The widest member's stem channels (64·w): the workspace's width.
+    base_ch: usize,
     workspace: Mutex<Option<Workspace>>,
     max_chunk: Option<usize>,
     workspace_budget_bytes: Option<u64>,
@@ -180,7 +186,8 @@ pub struct Ensemble {
 }
 
 impl Ensemble {
-    /// Uploads members (all with the same object count).
+    /// Uploads members (all with the same object count; widths may differ). Each member's tensors are checked
+    /// against its widths ([`MemberWeights::check_shape`]).
     pub fn new(ctx: &GpuContext, members: &[MemberWeights]) -> Result<Self> {
         let n_objects =
             members.first().map(|m| m.n_objects()).ok_or_else(|| Error::invalid("ensemble", "no members"))?;
@@ -202,11 +209,13 @@ impl Ensemble {
                     .collect::<Result<_>>()?,
             );
         }
+        let base_ch = query.iter().map(|q: &QueryNet| q.base_channels()).max().unwrap_or(0);
         Ok(Ensemble {
             query,
             keys,
             kernel: ConvKernel::Tiled,
             n_objects,
+            base_ch,
             workspace: Mutex::new(None),
             max_chunk: None,
             workspace_budget_bytes: None,
@@ -268,7 +277,7 @@ impl Ensemble {
             weights_bytes_per_member: self.weights_bytes_per_member(),
             workspace_bytes: ws.as_ref().map_or(0, |w| w.bytes()),
             workspace_chunk: ws.as_ref().map_or(0, |w| w.chunk),
-            workspace_bytes_per_crop: ws.as_ref().map_or(0, |w| Workspace::bytes_per_crop(w.res)),
+            workspace_bytes_per_crop: ws.as_ref().map_or(0, |w| Workspace::bytes_per_crop(w.res, w.base_ch)),
             workspace_budget_bytes: self.workspace_budget_bytes(ctx),
             last_forward_chunks: self.last_forward_chunks.load(Ordering::Relaxed),
             key_cache_bytes: self.key_cache.values().flat_map(|c| &c.members).map(|b| b.bytes()).sum(),
@@ -279,7 +288,7 @@ impl Ensemble {
     /// The most crops per chunk at side `res`: within the workspace budget, one binding per activation, the grid
     /// limits and [`Self::with_max_chunk`]. Errors when not even one crop fits the budget.
     fn chunk_cap(&self, ctx: &GpuContext, res: usize) -> Result<usize> {
-        let per = Workspace::bytes_per_crop(res);
+        let per = Workspace::bytes_per_crop(res, self.base_ch);
         let budget = self.workspace_budget_bytes(ctx);
         if per > budget {
             return Err(Error::gpu(
@@ -290,7 +299,7 @@ impl Ensemble {
                 ),
             ));
         }
-        Ok(chunk_for(ctx, res)?.min((budget / per) as usize).min(self.max_chunk.unwrap_or(usize::MAX)))
+        Ok(chunk_for(ctx, res, self.base_ch)?.min((budget / per) as usize).min(self.max_chunk.unwrap_or(usize::MAX)))
     }
 
     /// What a forward of `n_crops` crops of side `res` holds on the device, and how it is split.
@@ -300,7 +309,7 @@ impl Ensemble {
             return Err(Error::invalid("memory estimate", "no crops"));
         }
         let chunk = self.chunk_cap(ctx, res)?.min(n_crops);
-        let per = Workspace::bytes_per_crop(res);
+        let per = Workspace::bytes_per_crop(res, self.base_ch);
         let weights_bytes = self.weights_bytes_per_member().iter().sum::<u64>();
         let p = (res * res) as u64;
         let io_bytes = 4 * n_crops as u64 * p * (3 + HEAD_CHANNELS as u64 * self.len() as u64);
@@ -317,10 +326,20 @@ impl Ensemble {
         })
     }
 
-    /// FLOPs (2 per multiply-add) of one member on one `res`² crop.
+    /// FLOPs (2 per multiply-add) of one member on one `res`² crop: the mean over members (rounded down) when
+    /// their widths differ, so that `len() · flops_per_crop` is the ensemble's total.
     pub fn flops_per_crop(&self, res: usize) -> u64 {
-        let q = &self.query[0];
-        2 * (q.encoder_macs(res) + q.decoder_macs(res))
+        (0..self.len()).map(|m| self.member_flops_per_crop(m, res)).sum::<u64>() / self.len().max(1) as u64
+    }
+
+    /// FLOPs of member `m` on one `res`² crop (0 for a member index out of range).
+    pub fn member_flops_per_crop(&self, m: usize, res: usize) -> u64 {
+        self.query.get(m).map_or(0, |q| 2 * (q.encoder_macs(res) + q.decoder_macs(res)))
+    }
+
+    /// The widths of member `m` ([`weights::NetShape`]), if it exists.
+    pub fn member_shape(&self, m: usize) -> Option<weights::NetShape> {
+        self.query.get(m).map(|q| q.shape)
     }
 
     /// Checks the crops (one square side divisible by 32, known objects, finite inputs) and returns the side.
@@ -368,9 +387,10 @@ impl Ensemble {
         let cap = self.chunk_cap(ctx, res)?;
         let chunk = cap.min(n_crops);
         let mut guard = self.workspace.lock().unwrap_or_else(|p| p.into_inner());
-        if guard.as_ref().is_none_or(|w| w.res != res || w.chunk < chunk || w.chunk > cap) {
+        if guard.as_ref().is_none_or(|w| w.res != res || w.base_ch != self.base_ch || w.chunk < chunk || w.chunk > cap)
+        {
             *guard = None; // free the old one first
-            *guard = Some(Workspace::new(ctx, res, chunk)?);
+            *guard = Some(Workspace::new(ctx, res, chunk, self.base_ch)?);
         }
         self.last_forward_chunks.store(n_crops.div_ceil(chunk), Ordering::Relaxed);
         Ok((guard, chunk))

@@ -1,10 +1,12 @@
 //! The query net on the device: SurfEmb's ResNet18 U-Net (spec surfemb.md §1) with BatchNorm folded at upload,
 //! recorded as one dispatch per layer for a chunk of crops into a caller's command encoder, over a reusable
-//! [`Workspace`] of activation buffers sized so that every binding stays within the device's limit.
+//! [`Workspace`] of activation buffers sized so that every binding stays within the device's limit. Every channel
+//! count comes from the member's weights ([`NetShape`]: width multiplier w, stem 64·w channels); a workspace sized
+//! for stem width B serves every member of stem width ≤ B (activations scale linearly with the width).
 
 use super::conv::{record_conv, Activation, ConvCall, ConvKernel, GpuConv, OutLayout};
 use super::resample::{record_resample, Resample, ResampleCall};
-use super::weights::{MemberWeights, HEAD_CHANNELS, LAYER_CH, UP_CH};
+use super::weights::{MemberWeights, NetShape, HEAD_CHANNELS, SURFEMB_SIREN_HIDDEN};
 use crate::gpu::{GpuBuffer, GpuContext};
 use crate::{Error, Result};
 
@@ -36,16 +38,21 @@ pub struct QueryNet {
     pub blocks: Vec<[GpuBlock; 2]>,
     /// Decoder bodies.
     pub decoders: Vec<GpuDecoder>,
-    /// Per object: (decoder index, conv_last 64→13).
+    /// Per object: (decoder index, conv_last 64w→13).
     pub heads: Vec<(usize, GpuConv)>,
+    /// The member's widths (checked at upload).
+    pub shape: NetShape,
 }
 
-/// Activation buffers for `chunk` crops of side `res`, reused across members, chunks and calls.
+/// Activation buffers for `chunk` crops of side `res` and stem width up to `base_ch`, reused across members,
+/// chunks and calls.
 pub struct Workspace {
     /// Crop side.
     pub res: usize,
     /// Crops per chunk.
     pub chunk: usize,
+    /// The widest stem (64·w channels) the buffers hold.
+    pub base_ch: usize,
     /// Input crops, CHW.
     pub input: GpuBuffer<f32>,
     /// layer0 .. layer4 outputs (the skips).
@@ -63,80 +70,115 @@ pub struct Workspace {
     pub out: GpuBuffer<f32>,
 }
 
-/// Largest activation of one crop in elements (the ×2-upsampled 128-channel map at full resolution).
-pub fn max_activation_elems(res: usize) -> usize {
-    128 * res * res
+/// Elements per crop of each workspace buffer, from the channel counts of stem width `base_ch` ([`NetShape`]).
+struct Plan {
+    input: usize,
+    skips: [usize; 5],
+    /// pool, tmp, blk, idn: layer1's map, the largest inside the encoder's stages.
+    stage: usize,
+    s4: usize,
+    cat: [usize; 4],
+    ups: [usize; 4],
+    full: usize,
+    orig: usize,
+    out: usize,
+}
+
+impl Plan {
+    fn new(res: usize, base_ch: usize) -> Self {
+        let sh = NetShape { base_ch, siren_hidden: SURFEMB_SIREN_HIDDEN };
+        let s = |l: usize| (res >> l) * (res >> l); // pixels at 1/2^l
+        let (skip, up) = (sh.skip_ch(), sh.up_ch());
+        Plan {
+            input: 3 * s(0),
+            skips: std::array::from_fn(|l| skip[l] * s(l + 1)),
+            stage: sh.layer_ch()[0] * s(2),
+            s4: skip[4] * s(5),
+            // cat_l at 1/2^(l+1): the upsampled map + skip l = conv_up(3−l)'s input.
+            cat: std::array::from_fn(|l| up[3 - l].0 * s(l + 1)),
+            // ups[i] = conv_up(3−i)'s output at 1/2^(4−i).
+            ups: std::array::from_fn(|i| up[i].1 * s(4 - i)),
+            full: up[3].1 * s(0),
+            orig: sh.original_size_ch().1 * s(0),
+            out: HEAD_CHANNELS * s(0),
+        }
+    }
+
+    fn total(&self) -> usize {
+        let arrays = self.skips.iter().chain(&self.cat).chain(&self.ups).sum::<usize>();
+        self.input + arrays + 4 * self.stage + self.s4 + self.full + self.orig + self.out
+    }
+
+    fn largest(&self) -> usize {
+        let arrays = self.skips.iter().chain(&self.cat).chain(&self.ups).copied();
+        arrays.chain([self.input, self.stage, self.s4, self.full, self.orig, self.out]).max().unwrap_or(0)
+    }
+}
+
+/// Largest activation of one crop in elements at stem width `base_ch` (the ×2-upsampled 128w-channel map at full
+/// resolution).
+pub fn max_activation_elems(res: usize, base_ch: usize) -> usize {
+    Plan::new(res, base_ch).largest()
 }
 
 impl Workspace {
-    /// Allocates buffers for `chunk` crops of side `res`.
-    pub fn new(ctx: &GpuContext, res: usize, chunk: usize) -> Result<Self> {
-        let s = |div: usize| (res / div) * (res / div);
+    /// Allocates buffers for `chunk` crops of side `res`, for members of stem width ≤ `base_ch`.
+    pub fn new(ctx: &GpuContext, res: usize, chunk: usize, base_ch: usize) -> Result<Self> {
+        let p = Plan::new(res, base_ch);
         let buf = |label: &str, per: usize| GpuBuffer::<f32>::zeroed(ctx, label, per * chunk);
-        let skips = vec![
-            buf("ws.layer0", 64 * s(2))?,
-            buf("ws.layer1", 64 * s(4))?,
-            buf("ws.layer2", 128 * s(8))?,
-            buf("ws.layer3", 256 * s(16))?,
-            buf("ws.layer4", 512 * s(32))?,
-        ];
-        // cat_l at /2^(l+1): up channels + skip channels; ups[i] = conv_up outputs.
-        let cat = vec![
-            buf("ws.cat0", 320 * s(2))?,
-            buf("ws.cat1", 320 * s(4))?,
-            buf("ws.cat2", 640 * s(8))?,
-            buf("ws.cat3", 768 * s(16))?,
-        ];
-        let ups = vec![
-            buf("ws.up3", 512 * s(16))?,
-            buf("ws.up2", 256 * s(8))?,
-            buf("ws.up1", 256 * s(4))?,
-            buf("ws.up0", 128 * s(2))?,
-        ];
+        let skips = (0..5).map(|l| buf(&format!("ws.layer{l}"), p.skips[l])).collect::<Result<_>>()?;
+        let cat = (0..4).map(|l| buf(&format!("ws.cat{l}"), p.cat[l])).collect::<Result<_>>()?;
+        let ups = (0..4).map(|i| buf(&format!("ws.up{}", 3 - i), p.ups[i])).collect::<Result<_>>()?;
         Ok(Workspace {
             res,
             chunk,
-            input: buf("ws.input", 3 * s(1))?,
+            base_ch,
+            input: buf("ws.input", p.input)?,
             skips,
-            pool: buf("ws.pool", 64 * s(4))?,
-            tmp: buf("ws.tmp", 64 * s(4))?,
-            blk: buf("ws.blk", 64 * s(4))?,
-            idn: buf("ws.idn", 64 * s(4))?,
-            s4: buf("ws.s4", 512 * s(32))?,
+            pool: buf("ws.pool", p.stage)?,
+            tmp: buf("ws.tmp", p.stage)?,
+            blk: buf("ws.blk", p.stage)?,
+            idn: buf("ws.idn", p.stage)?,
+            s4: buf("ws.s4", p.s4)?,
             cat,
             ups,
-            full: buf("ws.full", max_activation_elems(res))?,
-            orig: buf("ws.orig", 64 * s(1))?,
-            out: buf("ws.out", HEAD_CHANNELS * s(1))?,
+            full: buf("ws.full", p.full)?,
+            orig: buf("ws.orig", p.orig)?,
+            out: buf("ws.out", p.out)?,
         })
     }
 
-    /// Device bytes one crop of side `res` needs (what [`Workspace::new`] allocates per crop): at 224² about
-    /// 83 MB, dominated by the full-resolution 128-channel upsample and the 64-channel `conv_original_size`.
-    pub fn bytes_per_crop(res: usize) -> u64 {
-        let s = |div: usize| (res / div) * (res / div);
-        let elems = 3 * s(1) // input
-            + 64 * s(2) + 64 * s(4) + 128 * s(8) + 256 * s(16) + 512 * s(32) // skips
-            + 4 * 64 * s(4) // pool, tmp, blk, idn
-            + 512 * s(32) // s4
-            + 320 * s(2) + 320 * s(4) + 640 * s(8) + 768 * s(16) // cat
-            + 512 * s(16) + 256 * s(8) + 256 * s(4) + 128 * s(2) // ups
-            + max_activation_elems(res) + 64 * s(1) + HEAD_CHANNELS * s(1); // full, orig, out
-        4 * elems as u64
+    /// Device bytes one crop of side `res` needs at stem width `base_ch` (what [`Workspace::new`] allocates per
+    /// crop): at 224² and w = 1 (64) about 83 MB, dominated by the full-resolution 128w-channel upsample and the
+    /// 64w-channel `conv_original_size`; nearly proportional to w.
+    pub fn bytes_per_crop(res: usize, base_ch: usize) -> u64 {
+        4 * Plan::new(res, base_ch).total() as u64
     }
 
     /// Device bytes held.
     pub fn bytes(&self) -> u64 {
-        let mut b = self.input.bytes() + self.pool.bytes() + self.tmp.bytes() + self.blk.bytes() + self.idn.bytes();
-        b += self.s4.bytes() + self.full.bytes() + self.orig.bytes() + self.out.bytes();
-        b += self.skips.iter().chain(&self.cat).chain(&self.ups).map(|x| x.bytes()).sum::<u64>();
-        b
+        self.buffers().map(|x| x.bytes()).sum()
+    }
+
+    /// Every buffer.
+    fn buffers(&self) -> impl Iterator<Item = &GpuBuffer<f32>> {
+        let single = [&self.input, &self.pool, &self.tmp, &self.blk, &self.idn, &self.s4, &self.full, &self.orig];
+        single.into_iter().chain([&self.out]).chain(&self.skips).chain(&self.cat).chain(&self.ups)
+    }
+
+    /// Writes `value` into every element of every buffer: tests poison the workspace with NaN, so that a kernel
+    /// reading an element that no earlier kernel of the same net wrote shows in the outputs.
+    pub fn fill(&self, ctx: &GpuContext, value: f32) -> Result<()> {
+        for b in self.buffers() {
+            b.write(ctx, 0, &vec![value; b.len()])?;
+        }
+        Ok(())
     }
 }
 
-/// The largest chunk of crops whose biggest activation fits one binding.
-pub fn chunk_for(ctx: &GpuContext, res: usize) -> Result<usize> {
-    let per = (max_activation_elems(res) * 4) as u64;
+/// The largest chunk of crops whose biggest activation (at stem width `base_ch`) fits one binding.
+pub fn chunk_for(ctx: &GpuContext, res: usize, base_ch: usize) -> Result<usize> {
+    let per = (max_activation_elems(res, base_ch) * 4) as u64;
     let n = ctx.work_limits.max_binding_bytes / per;
     if n == 0 {
         return Err(Error::gpu(
@@ -159,8 +201,10 @@ pub fn check_res(res: usize) -> Result<()> {
 }
 
 impl QueryNet {
-    /// Uploads a member's query net, folding BatchNorm (eps 1e-5) into the encoder's convolutions.
+    /// Uploads a member's query net, folding BatchNorm (eps 1e-5) into the encoder's convolutions. The member's
+    /// tensors are checked against its widths first ([`MemberWeights::check_shape`]).
     pub fn upload(ctx: &GpuContext, m: &MemberWeights, label: &str) -> Result<Self> {
+        let shape = m.check_shape().map_err(|e| Error::invalid(label, e.to_string()))?;
         let e = &m.encoder;
         let conv1 = GpuConv::upload(ctx, &e.conv1.folded(), &format!("{label}.conv1"))?;
         let mut blocks = Vec::new();
@@ -205,7 +249,7 @@ impl QueryNet {
             .enumerate()
             .map(|(i, h)| Ok((h.decoder, GpuConv::upload(ctx, &h.conv_last, &format!("{label}.head{i}"))?)))
             .collect::<Result<_>>()?;
-        Ok(QueryNet { conv1, blocks, decoders, heads })
+        Ok(QueryNet { conv1, blocks, decoders, heads, shape })
     }
 
     /// Device bytes of the weights.
@@ -220,6 +264,22 @@ impl QueryNet {
             b += d.skip.iter().chain(&d.up).map(|c| c.bytes()).sum::<u64>() + d.original_size.bytes();
         }
         b + self.heads.iter().map(|h| h.1.bytes()).sum::<u64>()
+    }
+
+    /// The stem's channels, 64·w.
+    pub fn base_channels(&self) -> usize {
+        self.shape.base_ch
+    }
+
+    /// Errors when `ws` is narrower than this net (its buffers would be overrun).
+    fn check_workspace(&self, ws: &Workspace) -> Result<()> {
+        if ws.base_ch < self.base_channels() {
+            return Err(Error::invalid(
+                "query-net workspace",
+                format!("sized for {} stem channels, the net has {}", ws.base_ch, self.base_channels()),
+            ));
+        }
+        Ok(())
     }
 
     /// Multiply-adds of the encoder on one `res`² crop.
@@ -257,6 +317,7 @@ impl QueryNet {
         ws: &Workspace,
         n: usize,
     ) -> Result<()> {
+        self.check_workspace(ws)?;
         let r = ws.res;
         let chw = |c: usize, s: usize| OutLayout::Chw { c_offset: 0, img_stride: (c * s * s) as u32 };
         let conv = |enc: &mut wgpu::CommandEncoder,
@@ -287,6 +348,7 @@ impl QueryNet {
             )
         };
         conv(enc, &self.conv1, &ws.input, r, &ws.skips[0], None, Activation::Relu)?;
+        let c0 = self.conv1.cout;
         record_resample(
             ctx,
             enc,
@@ -294,13 +356,13 @@ impl QueryNet {
                 op: Resample::MaxPool,
                 x: &ws.skips[0].buffer,
                 y: &ws.pool.buffer,
-                c: 64,
+                c: c0,
                 h_in: r / 2,
                 w_in: r / 2,
                 img_base: 0,
                 n_img: n,
                 out_c_offset: 0,
-                out_img_stride: 64 * (r / 4) * (r / 4),
+                out_img_stride: c0 * (r / 4) * (r / 4),
             },
         )?;
         let mut s = r / 4;
@@ -320,7 +382,7 @@ impl QueryNet {
             let b1 = &stage[1];
             conv(enc, &b1.conv1, &ws.blk, so, &ws.tmp, None, Activation::Relu)?;
             conv(enc, &b1.conv2, &ws.tmp, so, &ws.skips[l + 1], Some(&ws.blk), Activation::Relu)?;
-            debug_assert_eq!(b1.conv2.cout, LAYER_CH[l]);
+            debug_assert_eq!(b1.conv2.cout, self.shape.layer_ch()[l]);
             s = so;
         }
         Ok(())
@@ -342,6 +404,7 @@ impl QueryNet {
         let (di, head) = self.heads.get(obj).ok_or_else(|| {
             Error::invalid("object index", format!("{obj}: the net has {} objects", self.heads.len()))
         })?;
+        self.check_workspace(ws)?;
         let d = &self.decoders[*di];
         let r = ws.res;
         let conv = |enc: &mut wgpu::CommandEncoder,
@@ -397,16 +460,18 @@ impl QueryNet {
             &ws.skips[4],
             s4,
             &ws.s4,
-            OutLayout::Chw { c_offset: 0, img_stride: (512 * s4 * s4) as u32 },
+            OutLayout::Chw { c_offset: 0, img_stride: (d.skip[4].cout * s4 * s4) as u32 },
             Activation::Relu,
         )?;
         let mut x = &ws.s4;
-        let mut xc = 512;
+        let mut xc = d.skip[4].cout;
         for (i, l) in [3usize, 2, 1, 0].into_iter().enumerate() {
             let s_in = r >> (l + 2);
             let s = r >> (l + 1);
             let cat = &ws.cat[l];
-            let (ci, co) = UP_CH[i];
+            // The concatenation [upsampled x (xc), skip l] is conv_up's input (checked at upload).
+            let (ci, co) = (d.up[i].cin, d.up[i].cout);
+            debug_assert_eq!(ci, xc + d.skip[l].cout);
             up(enc, x, xc, s_in, cat, ci * s * s)?;
             conv(
                 enc,
@@ -429,14 +494,14 @@ impl QueryNet {
             x = &ws.ups[i];
             xc = co;
         }
-        up(enc, x, xc, r / 2, &ws.full, 128 * r * r)?;
+        up(enc, x, xc, r / 2, &ws.full, xc * r * r)?;
         conv(
             enc,
             &d.original_size,
             &ws.full,
             r,
             &ws.orig,
-            OutLayout::Chw { c_offset: 0, img_stride: (64 * r * r) as u32 },
+            OutLayout::Chw { c_offset: 0, img_stride: (d.original_size.cout * r * r) as u32 },
             Activation::Relu,
         )?;
         conv(enc, head, &ws.orig, r, &ws.out, OutLayout::Head, Activation::None)

@@ -5,6 +5,7 @@
 //! [`super::cpu::rotate_inputs`] and [`super::cpu::rotation_average`]. Crops are split into groups whose ranges fit
 //! one storage binding each.
 
+use super::weights::HEAD_CHANNELS;
 use crate::gpu::pipeline::Binding;
 use crate::gpu::split::workgroup_grid;
 use crate::gpu::{GpuContext, WorkLimits};
@@ -121,8 +122,8 @@ pub fn record_rotation_average(
     n_crops: usize,
     limits: &WorkLimits,
 ) -> Result<()> {
-    let p = Params { n: n as u32, n_crops: 0, channels: 13, _pad: 0 };
-    let head = (13 * n * n) as u64;
+    let p = Params { n: n as u32, n_crops: 0, channels: HEAD_CHANNELS as u32, _pad: 0 };
+    let head = (HEAD_CHANNELS * n * n) as u64;
     let names = ("average", "nets/rotate.average");
     record(ctx, enc, names, (x, 16 * head), (y, 4 * head), p, head, n_crops, limits)
 }

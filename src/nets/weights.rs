@@ -3,10 +3,12 @@
 //! [`super::torch_ckpt`]). Every tensor is checked for its key, its shape and finite values.
 
 mod safetensors_io;
+mod shape;
 
 use crate::{Error, Result};
 use safetensors_io::regular_file;
 pub use safetensors_io::{read_safetensors, write_safetensors};
+pub use shape::{NetShape, MAX_SIREN_HIDDEN, SURFEMB_BASE_CH, SURFEMB_SIREN_HIDDEN, WIDTH_DIVISORS};
 use std::collections::BTreeMap;
 use std::path::Path;
 
@@ -18,8 +20,8 @@ pub const HEAD_CHANNELS: usize = 13;
 pub const EMB_DIM: usize = 12;
 /// SIREN ω₀ of the first and hidden layers.
 pub const SIREN_OMEGA: f32 = 30.0;
-/// SIREN hidden width.
-pub const SIREN_HIDDEN: usize = 256;
+/// SurfEmb's SIREN hidden width (documentation of w = 1; a member's own is [`MemberWeights::siren_hidden`]).
+pub const SIREN_HIDDEN: usize = SURFEMB_SIREN_HIDDEN;
 
 /// A dense float32 tensor (row-major, PyTorch's shape).
 #[derive(Clone, Debug, PartialEq)]
@@ -106,7 +108,7 @@ pub struct BasicBlock {
 /// The ResNet18 encoder up to layer4.
 #[derive(Clone, Debug, PartialEq)]
 pub struct EncoderWeights {
-    /// conv1 7×7/2 (3→64) + bn1.
+    /// conv1 7×7/2 (3→64w) + bn1.
     pub conv1: ConvBn,
     /// layer1..layer4, two BasicBlocks each.
     pub layers: [[BasicBlock; 2]; 4],
@@ -119,18 +121,18 @@ pub struct DecoderWeights {
     pub skip: [Conv; 5],
     /// conv_up3, conv_up2, conv_up1, conv_up0 (3×3, ReLU).
     pub up: [Conv; 4],
-    /// conv_original_size (3×3 128→64, ReLU).
+    /// conv_original_size (3×3 128w→64w, ReLU).
     pub original_size: Conv,
 }
 
-/// An object's output head: the 1×1 conv 64→13 on its decoder (channel 0 mask logit, 1..12 query). In
+/// An object's output head: the 1×1 conv 64w→13 on its decoder (channel 0 mask logit, 1..12 query). In
 /// single-decoder checkpoints each object's head is the 13 rows of the shared conv_last that SurfEmb's
 /// `infer_cnn` selects (channel i and n_objs + 12i + [0, 12)).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Head {
     /// Index into [`MemberWeights::decoders`].
     pub decoder: usize,
-    /// The 1×1 conv 64→13.
+    /// The 1×1 conv 64w→13.
     pub conv_last: Conv,
 }
 
@@ -147,14 +149,16 @@ pub struct Linear {
     pub b: Vec<f32>,
 }
 
-/// SIREN 3→256→256→256→12: three sine layers sin(ω(Wx+b)), ω = 30, then a linear layer.
+/// SIREN 3→h→h→h→12 (SurfEmb: h = 256): three sine layers sin(ω(Wx+b)), ω = 30, then a linear layer.
 #[derive(Clone, Debug, PartialEq)]
 pub struct SirenWeights {
     /// net.0, net.1, net.2 (sine) and net.3 (linear).
     pub layers: [Linear; 4],
 }
 
-/// One ensemble member: a shared encoder, decoders, one head and one SIREN per object.
+/// One ensemble member: a shared encoder, decoders, one head and one SIREN per object. Its widths (width multiplier
+/// w and SIREN hidden width, [`NetShape`]) are those of its tensors: [`Self::net_shape`], checked by
+/// [`Self::check_shape`].
 #[derive(Clone, Debug, PartialEq)]
 pub struct MemberWeights {
     /// The ResNet18 encoder.
@@ -192,13 +196,14 @@ impl MemberWeights {
     }
 }
 
-/// Input/output channels of the five skip projections (layer0..layer4).
+/// SurfEmb's (w = 1) input/output channels of the five skip projections (layer0..layer4); a member's own are
+/// [`NetShape::skip_ch`].
 pub const SKIP_CH: [usize; 5] = [64, 64, 128, 256, 512];
-/// (cin, cout) of conv_up3, conv_up2, conv_up1, conv_up0.
+/// SurfEmb's (w = 1) (cin, cout) of conv_up3, conv_up2, conv_up1, conv_up0; a member's own are [`NetShape::up_ch`].
 pub const UP_CH: [(usize, usize); 4] = [(768, 512), (640, 256), (320, 256), (320, 128)];
 /// Names of the up convs in checkpoint order.
 const UP_NAMES: [&str; 4] = ["conv_up3", "conv_up2", "conv_up1", "conv_up0"];
-/// Output channels of ResNet18's layer1..layer4.
+/// SurfEmb's (w = 1) output channels of ResNet18's layer1..layer4; a member's own are [`NetShape::layer_ch`].
 pub const LAYER_CH: [usize; 4] = [64, 128, 256, 512];
 
 /// Reads tensors from a state dict by key, checking shape and finiteness, and remembers which were used.
@@ -209,13 +214,19 @@ struct Reader<'a> {
     sd: &'a StateDict,
     path: &'a Path,
     used: std::collections::BTreeSet<String>,
+    /// What the expected shapes follow from (the inferred widths), appended to shape errors.
+    context: String,
 }
 
 impl Reader<'_> {
     fn get(&mut self, key: &str, shape: &[usize]) -> Result<Vec<f32>> {
         let t = self.sd.get(key).ok_or_else(|| Error::parse(self.path, key, "missing tensor"))?;
         if t.shape != shape {
-            return Err(Error::shape(format!("{}: tensor {key}", self.path.display()), shape, &t.shape));
+            return Err(Error::shape(
+                format!("{}: tensor {key}{}", self.path.display(), self.context),
+                shape,
+                &t.shape,
+            ));
         }
         if let Some(i) = t.data.iter().position(|v| !v.is_finite()) {
             return Err(Error::parse(self.path, key, format!("non-finite value {} at flat index {i}", t.data[i])));
@@ -271,6 +282,17 @@ fn block_prefix(base: bool, l: usize, b: usize) -> String {
     }
 }
 
+/// The key whose shape[0] gives the SIREN hidden width.
+const SIREN_WIDTH_KEY: &str = "mlps.0.net.0.linear.weight";
+
+/// A width read from `key`'s shape[0] (`with` it as the stem width or the SIREN hidden width, checked by
+/// [`NetShape::new`]); a missing tensor, an empty shape or a width not allowed is an error naming file and key.
+fn infer_width(sd: &StateDict, path: &Path, key: &str, with: impl Fn(usize) -> Result<NetShape>) -> Result<NetShape> {
+    let t = sd.get(key).ok_or_else(|| Error::parse(path, key, "missing tensor"))?;
+    let n = t.shape.first().copied().ok_or_else(|| Error::parse(path, key, "tensor without dimensions"))?;
+    with(n).map_err(|e| Error::parse(path, key, format!("shape {:?}: {e}", t.shape)))
+}
+
 /// Counts the keys `{prefix}{i}{suffix}` for i = 0, 1, …; a gap (e.g. decoder 0 and 2 present, 1 missing) is an
 /// error naming the first missing key.
 fn count_indexed(sd: &StateDict, path: &Path, prefix: &str, suffix: &str, what: &str) -> Result<usize> {
@@ -291,18 +313,24 @@ impl MemberWeights {
     /// Builds a member from a SurfEmb state dict (`cnn.*`, `mlps.*`; spec §1.5). `path` names the file in errors.
     /// Prefers the `cnn.layer*` encoder names and falls back to `cnn.base_model.*`; `fc` and
     /// `num_batches_tracked` are ignored; any other unexpected `cnn.`/`mlps.` key is an error.
+    ///
+    /// The widths are read from the tensors ([`NetShape`]): the width multiplier w from conv1's output channels
+    /// (64·w, w ∈ {1, ½, ¼, ⅛}) and the SIREN hidden width from `mlps.0.net.0.linear.weight`; every other tensor
+    /// must have the shape they imply (errors name the file, the key and the widths).
     pub fn from_state_dict(sd: &StateDict, path: &Path) -> Result<Self> {
-        let mut r = Reader { sd, path, used: Default::default() };
+        let mut r = Reader { sd, path, used: Default::default(), context: String::new() };
         let base = !r.has("cnn.layer0.0.weight") && r.has("cnn.base_model.conv1.weight");
         let (c1, b1) = if base {
             ("cnn.base_model.conv1".to_string(), "cnn.base_model.bn1".to_string())
         } else {
             ("cnn.layer0.0".to_string(), "cnn.layer0.1".to_string())
         };
-        let conv1 = r.conv_bn(&c1, &b1, 64, 3, 7, 2)?;
+        let mut shape = infer_width(sd, path, &format!("{c1}.weight"), |b| NetShape::new(b, SURFEMB_SIREN_HIDDEN))?;
+        r.context = format!(" (width {}: {} stem channels in {c1}.weight)", shape.width_label(), shape.base_ch);
+        let conv1 = r.conv_bn(&c1, &b1, shape.base_ch, 3, 7, 2)?;
         let mut blocks = Vec::new();
-        let mut cin = 64;
-        for (l, &c) in LAYER_CH.iter().enumerate() {
+        let mut cin = shape.base_ch;
+        for (l, c) in shape.layer_ch().into_iter().enumerate() {
             let mut stage = Vec::new();
             for b in 0..2 {
                 let p = block_prefix(base, l, b);
@@ -329,27 +357,30 @@ impl MemberWeights {
         }
         let n_mlp = count_indexed(sd, path, "mlps.", ".net.3.weight", "SIREN")?;
         let mut decoders = Vec::new();
+        let hc = shape.head_cin();
         let mut last = Vec::new();
         for i in 0..n_dec {
             let p = |n: &str| format!("cnn.decoder{i}_{n}");
             let mut skip = Vec::new();
-            for (l, &c) in SKIP_CH.iter().enumerate() {
+            for (l, c) in shape.skip_ch().into_iter().enumerate() {
                 skip.push(r.conv(&format!("{}.0", p(&format!("layer{l}_1x1"))), c, c, 1, 1, true)?);
             }
             let mut up = Vec::new();
-            for (name, &(ci, co)) in UP_NAMES.iter().zip(&UP_CH) {
+            for (name, (ci, co)) in UP_NAMES.iter().zip(shape.up_ch()) {
                 up.push(r.conv(&format!("{}.0", p(name)), co, ci, 3, 1, true)?);
             }
-            let original_size = r.conv(&format!("{}.0", p("conv_original_size")), 64, 128, 3, 1, true)?;
+            let (oi, oo) = shape.original_size_ch();
+            let original_size = r.conv(&format!("{}.0", p("conv_original_size")), oo, oi, 3, 1, true)?;
             // conv_last's channel count decides the layout: 13 per decoder, or 13·n_objs for a single decoder.
             let key = format!("{}.weight", p("conv_last"));
             let out_ch = sd.get(&key).map_or(0, |t| t.shape.first().copied().unwrap_or(0));
             let expect_ch = if n_dec == 1 && n_mlp > 1 { HEAD_CHANNELS * n_mlp } else { HEAD_CHANNELS };
             if out_ch != expect_ch {
                 let got = sd.get(&key).map(|t| t.shape.clone()).unwrap_or_default();
-                return Err(Error::shape(format!("{}: tensor {key}", path.display()), &[expect_ch, 64, 1, 1], &got));
+                let what = format!("{}: tensor {key}{}", path.display(), r.context);
+                return Err(Error::shape(what, &[expect_ch, hc, 1, 1], &got));
             }
-            last.push(r.conv(&p("conv_last"), out_ch, 64, 1, 1, true)?);
+            last.push(r.conv(&p("conv_last"), out_ch, hc, 1, 1, true)?);
             decoders.push(DecoderWeights {
                 skip: skip.try_into().map_err(|_| Error::invalid("decoder", "skip count"))?,
                 up: up.try_into().map_err(|_| Error::invalid("decoder", "up count"))?,
@@ -363,7 +394,7 @@ impl MemberWeights {
                 .map(|i| {
                     let rows: Vec<usize> =
                         std::iter::once(i).chain((0..EMB_DIM).map(|j| n_mlp + i * EMB_DIM + j)).collect();
-                    let w = rows.iter().flat_map(|&r| c.w[r * 64..(r + 1) * 64].iter().copied()).collect();
+                    let w = rows.iter().flat_map(|&r| c.w[r * hc..(r + 1) * hc].iter().copied()).collect();
                     let b = rows.iter().map(|&r| c.b[r]).collect();
                     Head { decoder: 0, conv_last: Conv { cout: HEAD_CHANNELS, w, b, ..c.clone() } }
                 })
@@ -378,14 +409,19 @@ impl MemberWeights {
             ));
         }
         let mut sirens = Vec::new();
+        if n_mlp > 0 {
+            shape = infer_width(sd, path, SIREN_WIDTH_KEY, |h| NetShape::new(shape.base_ch, h))?;
+            r.context = format!(" (SIREN hidden width {} in {SIREN_WIDTH_KEY})", shape.siren_hidden);
+        }
+        let [d0, d1, d2, d3] = shape.siren_dims();
         for i in 0..n_mlp {
             let p = |l: usize| format!("mlps.{i}.net.{l}.linear");
             sirens.push(SirenWeights {
                 layers: [
-                    r.linear(&p(0), SIREN_HIDDEN, 3)?,
-                    r.linear(&p(1), SIREN_HIDDEN, SIREN_HIDDEN)?,
-                    r.linear(&p(2), SIREN_HIDDEN, SIREN_HIDDEN)?,
-                    r.linear(&format!("mlps.{i}.net.3"), EMB_DIM, SIREN_HIDDEN)?,
+                    r.linear(&p(0), d0.0, d0.1)?,
+                    r.linear(&p(1), d1.0, d1.1)?,
+                    r.linear(&p(2), d2.0, d2.1)?,
+                    r.linear(&format!("mlps.{i}.net.3"), d3.0, d3.1)?,
                 ],
             });
         }

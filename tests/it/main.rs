@@ -20,6 +20,7 @@ mod io_models;
 mod limits;
 mod malformed;
 mod nets;
+mod nets_width;
 mod numerics;
 mod p3p;
 mod render;

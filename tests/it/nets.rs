@@ -463,7 +463,7 @@ fn memory_budget_chunks_and_rotation_ensemble_on_device() {
     let one_chunk = big.forward(ctx, &rcrops).expect("forward").members[0].read(ctx).expect("read");
     assert_eq!(big.memory(ctx).last_forward_chunks, 1);
     // A budget of 3 crops: 3 chunks, bit-identical outputs.
-    let per = posemble::nets::query_net::Workspace::bytes_per_crop(res);
+    let per = posemble::nets::query_net::Workspace::bytes_per_crop(res, 64);
     let small = Ensemble::new(ctx, std::slice::from_ref(&member)).expect("upload").with_memory_budget(3 * per + 100);
     let est = small.memory_estimate(ctx, res, 8).expect("estimate");
     assert_eq!((est.chunk, est.chunks, est.workspace_bytes), (3, 3, 3 * per));
