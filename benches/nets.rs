@@ -6,15 +6,20 @@
 //!   of the table timed once after a warm-up, because one 224² member-crop takes about a minute on lavapipe),
 //!   against the f64 CPU reference of one member-crop at 64² in the same run;
 //! - `keys`: SIREN keys for 50 000 points against the f64 CPU reference on a tenth of them.
+//! - `query_net_forward_cpu`, `keys_cpu`: the same on the CPU inference backend (burn-flex), against this CPU's
+//!   SGEMM rate measured through burn-flex in the same run (floor = FLOPs / SGEMM); the printed table adds the
+//!   issue-13 goal case, 10 members × one 224² crop (goal: within 3× of the floor).
 //!
 //! `cargo bench --bench nets` runs the sizes below (about 10 minutes on lavapipe with 2 shared cores);
 //! `cargo test --bench nets` (no `--bench` argument: criterion's test mode) runs each once on tiny sizes in
 //! seconds. POSEMBLE_BENCH_FULL=1 adds N ∈ {5, 10} at 224² and B = 5 crops (for real GPUs).
 
 use criterion::{criterion_group, criterion_main, Criterion, SamplingMode, Throughput};
+use posemble::bench::cpu_nets;
 use posemble::gpu::{GpuBuffer, GpuContext};
 use posemble::nets::conv::{record_conv, Activation, ConvCall, ConvKernel, GpuConv, OutLayout};
 use posemble::nets::cpu::{self, Act};
+use posemble::nets::cpu_backend::CpuEnsemble;
 use posemble::nets::weights::Conv;
 use posemble::nets::{init, Crop, Ensemble};
 use posemble::rng::CounterRng;
@@ -254,5 +259,62 @@ fn bench_keys(c: &mut Criterion) {
     );
 }
 
-criterion_group!(benches, bench_conv, bench_forward, bench_keys);
+fn bench_cpu(c: &mut Criterion) {
+    let sgemm = cpu_nets::measure_sgemm(if full() { 1024 } else { 128 }, if full() { 10 } else { 2 }).expect("sgemm");
+    println!(
+        "CPU SGEMM through burn-flex, {n}×{n} f32, best of {}: {:.1} GFLOP/s ({} threads)",
+        sgemm.reps,
+        sgemm.gflops,
+        sgemm.threads,
+        n = sgemm.n
+    );
+    // (members N, crops B, side): the WGSL table's cases, and the goal case 10 × 1 at 224² (seconds on a CPU).
+    let cases: Vec<(usize, usize, usize)> = if full() {
+        vec![(1, 1, 64), (5, 1, 64), (10, 1, 64), (1, 4, 64), (1, 1, 224), (10, 1, 224)]
+    } else {
+        vec![(1, 1, 32), (2, 1, 32)]
+    };
+    let max_n = cases.iter().map(|c| c.0).max().unwrap_or(1);
+    let members: Vec<_> = (0..max_n as u32).map(|m| init::init_member(7, m, 1)).collect();
+    let pixels = cpu_nets::bench_input(224);
+    let (res0, ens1) = (cases[0].2, CpuEnsemble::new(&members[..1]).expect("cpu ensemble"));
+    let crop0 = [Crop { object: 0, input: &pixels[..3 * res0 * res0] }];
+    let mut grp = small_group(c, "query_net_forward_cpu");
+    grp.throughput(Throughput::Elements(cpu_nets::query_net_flops(&members[0], res0)));
+    grp.bench_function(format!("N1_B1_{res0}px"), |b| b.iter(|| ens1.forward(&crop0).expect("forward")));
+    grp.finish();
+    println!("| N members | B crops | side | GFLOP | seconds | GFLOP/s | of SGEMM | floor (s) | ×floor |");
+    println!("|---|---|---|---|---|---|---|---|---|");
+    for (n, b, res) in cases {
+        let ens = CpuEnsemble::new(&members[..n]).expect("cpu ensemble");
+        let crops: Vec<Crop> = (0..b).map(|_| Crop { object: 0, input: &pixels[..3 * res * res] }).collect();
+        let flop = (cpu_nets::query_net_flops(&members[0], res) * (n * b) as u64) as f64;
+        let s = cpu_nets::time_forward(&ens, &crops, if full() { 2 } else { 1 }).expect("forward");
+        let floor = flop / (sgemm.gflops * 1e9);
+        println!(
+            "| {n} | {b} | {res}² | {:.1} | {s:.3} | {:.1} | {:.0} % | {floor:.3} | {:.2} |",
+            flop / 1e9,
+            flop / s / 1e9,
+            100.0 * floor / s,
+            s / floor
+        );
+    }
+    let m = if full() { 50_000 } else { 1_000 };
+    let mut rng = CounterRng::new(3, [0; 3]);
+    let pts: Vec<f32> = (0..3 * m).map(|_| rng.next_f32() * 1.1 - 0.55).collect();
+    let mut grp = small_group(c, format!("keys_cpu_{m}_points").as_str());
+    let flop = cpu_nets::key_flops_per_point(&members[0].sirens[0]) * m as u64;
+    grp.throughput(Throughput::Elements(flop));
+    grp.bench_function("burn_flex", |b| b.iter(|| ens1.keys(0, 0, &pts).expect("keys")));
+    grp.finish();
+    let s = cpu_nets::time_keys(&ens1, &pts, 2).expect("keys");
+    println!(
+        "CPU keys for {m} points: {:.2} GFLOP in {s:.3} s = {:.1} GFLOP/s ({:.0} % of SGEMM)",
+        flop as f64 / 1e9,
+        flop as f64 / s / 1e9,
+        100.0 * flop as f64 / s / 1e9 / sgemm.gflops
+    );
+}
+
+criterion_group!(benches, bench_conv, bench_forward, bench_keys, bench_cpu);
 criterion_main!(benches);

@@ -15,7 +15,7 @@
 //!
 //! A 3-member ensemble on the shipped LM-O test image. The repository ships no trained weights, so this one is
 //! SIMULATED (it fakes the networks from the true pose); with SurfEmb checkpoints, pass
-//! `MemberSource::Networks { ensemble: posemble::nets::Ensemble::load(ctx, &paths)?, .. }` instead.
+//! `MemberSource::Networks { ensemble: posemble::nets::Networks::load(ctx, &paths, NetsBackend::Auto)?, .. }` instead.
 //!
 //! ```
 //! use posemble::io::{bop::BopDataset, models::ModelSet};

@@ -2,7 +2,11 @@
 //! bandwidth, shaders/bench/peak.wgsl), then each pipeline stage for N members — networks, correspondence (log Z),
 //! sampling, P3P, scoring, refinement, ensemble statistics, the whole pipeline per detection — and sets every
 //! measured time against its floor: max(FLOPs / peak FLOP/s, bytes / peak B/s), FLOPs and bytes counted from the
-//! stage's sizes (formulas in [`floors`]).
+//! stage's sizes (formulas in [`floors`]). The networks run on both backends: WGSL rows against the device's
+//! peaks, CPU-backend rows (burn-flex) against this CPU's SGEMM rate measured in the same run ([`cpu_nets`]), with
+//! the issue-13 goal row (10 members, one 224² crop, w = 1, within 3× of that floor) in the full run.
+
+pub mod cpu_nets;
 
 use crate::engine::{Detection, Engine, EngineConfig, MemberSource, SimulatedEnsemble};
 use crate::gpu::pipeline::Binding;
@@ -118,8 +122,15 @@ pub struct BenchConfig {
     pub surface_samples: usize,
     /// Hypotheses per member.
     pub n_hyp: usize,
-    /// Run the networks stage.
+    /// Run the networks stage (WGSL forward and keys; with `cpu_nets`, the CPU backend's too).
     pub nets: bool,
+    /// Run the CPU backend's rows (and the SGEMM measurement) next to the WGSL ones.
+    pub cpu_nets: bool,
+    /// Points of the key rows (surface samples in the unit ball); kept below m because WGSL keys on a CPU
+    /// driver cost seconds per thousand points.
+    pub key_points: usize,
+    /// Members of the goal row (10 in the full run; 0 skips it): one 224² crop at w = 1 on the CPU backend.
+    pub goal_members: usize,
     /// Seed.
     pub seed: u64,
 }
@@ -129,8 +140,8 @@ pub const MAX_BENCH_MEMBER_COUNTS: usize = 16;
 
 impl BenchConfig {
     /// Checks every size against the engine's bounds ([`crate::engine::limits`]): 1..=16 member counts, each
-    /// 1..=64; crop sides 1..=1024 px (the network's a multiple of 32); surface samples 4..=2¹⁸; hypotheses
-    /// 1..=65 535.
+    /// 1..=64; crop sides 1..=1024 px (the network's a multiple of 32); surface samples and key points 4..=2¹⁸;
+    /// goal members 0 (off) or 1..=64; hypotheses 1..=65 535.
     pub fn validate(&self) -> Result<()> {
         use crate::engine::limits;
         if self.members.is_empty() || self.members.len() > MAX_BENCH_MEMBER_COUNTS {
@@ -146,6 +157,10 @@ impl BenchConfig {
         limits::check_res_px("bench network crop side (nets_res_px)", nets_res, true)?;
         limits::check_res_px("bench crop side (res_px)", self.res_px, false)?;
         limits::check_surface_samples("bench surface samples", self.surface_samples)?;
+        limits::check_surface_samples("bench key points", self.key_points)?;
+        if self.goal_members > 0 {
+            limits::check_members("bench goal members", self.goal_members)?;
+        }
         limits::check_hypotheses("bench hypotheses (n_hyp)", self.n_hyp)
     }
 
@@ -158,6 +173,9 @@ impl BenchConfig {
             surface_samples: 50_000,
             n_hyp: 10_000,
             nets: true,
+            cpu_nets: true,
+            key_points: 5000,
+            goal_members: 10,
             seed: 0,
         }
     }
@@ -171,6 +189,9 @@ impl BenchConfig {
             surface_samples: 2000,
             n_hyp: 256,
             nets: true,
+            cpu_nets: true,
+            key_points: 1000,
+            goal_members: 0,
             seed: 0,
         }
     }
@@ -197,6 +218,9 @@ pub struct StageRow {
     pub floor_s: Option<f64>,
     /// seconds / floor.
     pub ratio_to_floor: Option<f64>,
+    /// What the floor divides by: "device" (the measured FMA and copy peaks), "cpu sgemm" (the CPU's SGEMM rate,
+    /// FLOPs only) or "" (no floor).
+    pub floor_basis: String,
 }
 
 /// The whole report.
@@ -210,6 +234,8 @@ pub struct BenchReport {
     pub config: BenchConfig,
     /// One row per stage and N.
     pub rows: Vec<StageRow>,
+    /// The CPU backend's SGEMM rate and goal row (None without `cpu_nets`).
+    pub cpu: Option<cpu_nets::CpuReport>,
 }
 
 /// FLOP and byte counts of each stage (the floors' numerators).
@@ -251,6 +277,24 @@ fn row(stage: &str, members: usize, seconds: f64, work: f64, unit: &str, fb: (f6
         bytes: fb.1,
         floor_s: floor,
         ratio_to_floor: floor.map(|f| seconds / f.max(1e-15)),
+        floor_basis: if floor.is_some() { "device".into() } else { String::new() },
+    }
+}
+
+/// A CPU-backend row: floor = FLOPs / the SGEMM rate; throughput in GFLOP/s.
+fn cpu_row(stage: &str, members: usize, seconds: f64, flops: f64, sgemm: &cpu_nets::SgemmPeak) -> StageRow {
+    let floor = flops / (sgemm.gflops * 1e9);
+    StageRow {
+        stage: stage.into(),
+        members,
+        seconds,
+        throughput: flops / 1e9 / seconds.max(1e-12),
+        unit: "GFLOP/s".into(),
+        flops,
+        bytes: 0.0,
+        floor_s: Some(floor),
+        ratio_to_floor: Some(seconds / floor.max(1e-15)),
+        floor_basis: "cpu sgemm".into(),
     }
 }
 
@@ -292,21 +336,24 @@ pub fn run_bench(
     let renderer = Renderer::new(ctx)?;
     let (rgb, k, det) = scene(ctx, &renderer, models)?;
     let mut rows = Vec::new();
+    let cpu = if cfg.nets && cfg.cpu_nets {
+        log("cpu sgemm");
+        let reps = if cfg.goal_members > 0 { 10 } else { 3 };
+        Some(cpu_nets::CpuReport { sgemm: cpu_nets::measure_sgemm(1024, reps)?, goal: None })
+    } else {
+        None
+    };
+    // Every N shares the first members (SurfEmb's widths, one object); the goal row uses them too.
+    let max_n = cfg.members.iter().copied().max().unwrap_or(0).max(if cpu.is_some() { cfg.goal_members } else { 0 });
+    let weights: Vec<_> = if cfg.nets {
+        (0..max_n).map(|m| crate::nets::init::init_member(cfg.seed, m as u32, 1)).collect()
+    } else {
+        Vec::new()
+    };
     for &n in &cfg.members {
         if cfg.nets {
             log(&format!("nets N={n}"));
-            let weights: Vec<_> = (0..n).map(|m| crate::nets::init::init_member(cfg.seed, m as u32, 1)).collect();
-            let ens = crate::nets::Ensemble::new(ctx, &weights)?;
-            let r = cfg.nets_res_px;
-            let input = vec![0.1f32; 3 * r * r];
-            let crops = [crate::nets::Crop { object: 0, input: &input }];
-            ens.forward(ctx, &crops)?.read(ctx)?;
-            let t = Instant::now();
-            ens.forward(ctx, &crops)?.read(ctx)?;
-            let s = t.elapsed().as_secs_f64();
-            let flops = ens.flops_per_crop(r) as f64 * n as f64;
-            let bytes: f64 = ens.memory(ctx).weights_bytes_per_member.iter().sum::<u64>() as f64;
-            rows.push(row(&format!("nets forward {r}²"), n, s, flops / 1e9, "GFLOP/s", (flops, bytes), &peaks));
+            nets_rows(ctx, cfg, &weights[..n], &peaks, cpu.as_ref().map(|c| &c.sgemm), &mut rows)?;
         }
         log(&format!("pipeline N={n}"));
         let mut ec = EngineConfig::default();
@@ -335,16 +382,84 @@ pub fn run_bench(
         let all = (fl.0 + fs.0 + floors::p3p(h * nf).0 + fsc.0, fl.1 + fs.1 + floors::p3p(h * nf).1 + fsc.1);
         rows.push(row("whole pipeline (per detection)", n, t.total_s, 1.0, "detections/s", all, &peaks));
     }
-    Ok(BenchReport { adapter: ctx.info.name.clone(), peaks, config: cfg.clone(), rows })
+    let mut cpu = cpu;
+    if let Some(c) = cpu.as_mut().filter(|_| cfg.goal_members > 0) {
+        log(&format!("cpu goal: {} members, one 224² crop, w = 1", cfg.goal_members));
+        let g = cpu_nets::goal_row(&weights[..cfg.goal_members], 224, 2, &c.sgemm)?;
+        rows.push(cpu_row("nets forward 224² cpu (goal)", g.members, g.seconds, g.flops, &c.sgemm));
+        c.goal = Some(g);
+    }
+    Ok(BenchReport { adapter: ctx.info.name.clone(), peaks, config: cfg.clone(), rows, cpu })
+}
+
+/// The network rows for the members `weights`: the forward of one `nets_res_px`² crop and the keys of
+/// `key_points` points, on WGSL (floors from the device peaks) and, given the SGEMM rate, on the CPU backend.
+fn nets_rows(
+    ctx: &GpuContext,
+    cfg: &BenchConfig,
+    weights: &[crate::nets::MemberWeights],
+    peaks: &Peaks,
+    sgemm: Option<&cpu_nets::SgemmPeak>,
+    rows: &mut Vec<StageRow>,
+) -> Result<()> {
+    let n = weights.len();
+    let ens = crate::nets::Ensemble::new(ctx, weights)?;
+    let r = cfg.nets_res_px;
+    let input = cpu_nets::bench_input(r);
+    let crops = [crate::nets::Crop { object: 0, input: &input }];
+    ens.forward(ctx, &crops)?.read(ctx)?;
+    let t = Instant::now();
+    ens.forward(ctx, &crops)?.read(ctx)?;
+    let s = t.elapsed().as_secs_f64();
+    let flops = ens.flops_per_crop(r) as f64 * n as f64;
+    let bytes: f64 = ens.memory(ctx).weights_bytes_per_member.iter().sum::<u64>() as f64;
+    rows.push(row(&format!("nets forward {r}² wgsl"), n, s, flops / 1e9, "GFLOP/s", (flops, bytes), peaks));
+    // Keys of the surface samples (points in the unit ball, as normalised samples are).
+    let m = cfg.key_points;
+    let mut rng = crate::rng::CounterRng::new(cfg.seed, [0xe5, m as u32, 0]);
+    let points: Vec<f32> = (0..3 * m).map(|_| rng.next_f32() * 1.2 - 0.6).collect();
+    let key_flops: f64 = weights.iter().map(|w| (cpu_nets::key_flops_per_point(&w.sirens[0]) * m as u64) as f64).sum();
+    let run_keys = |pts: &[f32]| -> Result<()> {
+        ens.keys(ctx, 0, pts)?;
+        ctx.wait()
+    };
+    run_keys(&points[..3 * m.min(64)])?; // warm-up: the pipelines, not the work
+    let t = Instant::now();
+    run_keys(&points)?;
+    let s = t.elapsed().as_secs_f64();
+    let key_bytes = (n * m * (3 + crate::nets::weights::EMB_DIM) * 4) as f64;
+    rows.push(row(&format!("keys {m} pts wgsl"), n, s, key_flops / 1e9, "GFLOP/s", (key_flops, key_bytes), peaks));
+    if let Some(sg) = sgemm {
+        let cpu = crate::nets::cpu_backend::CpuEnsemble::new(weights)?;
+        let s = cpu_nets::time_forward(&cpu, &crops, 3)?;
+        let cpu_flops: f64 = weights.iter().map(|w| cpu_nets::query_net_flops(w, r) as f64).sum();
+        rows.push(cpu_row(&format!("nets forward {r}² cpu"), n, s, cpu_flops, sg));
+        let s = cpu_nets::time_keys(&cpu, &points, 3)?;
+        rows.push(cpu_row(&format!("keys {m} pts cpu"), n, s, key_flops, sg));
+    }
+    Ok(())
 }
 
 impl BenchReport {
     /// The table as fixed-width text.
     pub fn table(&self) -> String {
         let mut s = format!(
-            "adapter: {}\npeaks: {:.2} GFLOP/s (fma), {:.2} GB/s (copy)\n{:<32} {:>3} {:>11} {:>14} {:<18} {:>11} {:>9}\n",
-            self.adapter, self.peaks.gflops, self.peaks.gbytes_per_s, "stage", "N", "time (ms)", "throughput", "unit",
-            "floor (ms)", "×floor"
+            "adapter: {}\npeaks: {:.2} GFLOP/s (fma), {:.2} GB/s (copy)\n",
+            self.adapter, self.peaks.gflops, self.peaks.gbytes_per_s
+        );
+        if let Some(c) = &self.cpu {
+            s += &format!(
+                "cpu: SGEMM {:.1} GFLOP/s (burn-flex, {n}×{n}·{n}×{n} f32, best of {}, {} threads); rows marked cpu: \
+                 floor = FLOPs / SGEMM, their ×floor is the inverse of their share of the SGEMM rate\n",
+                c.sgemm.gflops,
+                c.sgemm.reps,
+                c.sgemm.threads,
+                n = c.sgemm.n
+            );
+        }
+        s += &format!(
+            "{:<32} {:>3} {:>11} {:>14} {:<18} {:>11} {:>9}\n",
+            "stage", "N", "time (ms)", "throughput", "unit", "floor (ms)", "×floor"
         );
         for r in &self.rows {
             s += &format!(
@@ -356,6 +471,22 @@ impl BenchReport {
                 r.unit,
                 r.floor_s.map_or("-".into(), |f| format!("{:.3}", f * 1e3)),
                 r.ratio_to_floor.map_or("-".into(), |x| format!("{x:.1}")),
+            );
+        }
+        if let Some(g) = self.cpu.as_ref().and_then(|c| c.goal.as_ref()) {
+            s += &format!(
+                "goal: {}-member forward of one {}² crop at w = {} on the CPU backend: {:.2} s (runs {:?} s) vs \
+                 floor {:.2} s ({:.1} GFLOP / SGEMM) = {:.2}× floor; goal ≤ {}×: {}\n",
+                g.members,
+                g.res_px,
+                g.width,
+                g.seconds,
+                g.runs_s.iter().map(|x| (x * 100.0).round() / 100.0).collect::<Vec<_>>(),
+                g.floor_s,
+                g.flops / 1e9,
+                g.ratio_to_floor,
+                cpu_nets::GOAL_RATIO,
+                if g.met { "met" } else { "NOT met" }
             );
         }
         s

@@ -20,7 +20,7 @@ use std::time::Instant;
 /// Keys of arbitrary points from a member's key net (refinement needs keys of the rendered visible surface).
 struct NetKeyFn<'a> {
     ctx: &'a GpuContext,
-    ensemble: &'a nets::Ensemble,
+    ensemble: &'a nets::Networks,
     member: usize,
     object: usize,
     center_mm: [f64; 3],
@@ -30,8 +30,7 @@ struct NetKeyFn<'a> {
 impl KeyFn for NetKeyFn<'_> {
     fn keys(&self, points_mm: &[[f32; 3]]) -> Vec<f32> {
         let pts = normalised_points(points_mm, self.center_mm, self.radius_mm);
-        let k = &self.ensemble.keys[self.member][self.object];
-        match k.keys(self.ctx, self.ensemble.kernel, &pts).and_then(|b| b.read(self.ctx)) {
+        match self.ensemble.member_keys(self.ctx, self.member, self.object, &pts) {
             Ok(v) => v,
             Err(e) => {
                 // NaN keys make the refinement objective non-finite: refinement then reports itself skipped.
@@ -162,11 +161,7 @@ impl Engine<'_> {
                     .map(|(&i, x)| nets::Crop { object: object_index[&detections[i].obj_id], input: x })
                     .collect();
                 if !crops.is_empty() {
-                    let per_member = if *rotation_ensemble {
-                        ensemble.forward_rotation_ensemble(self.ctx, &crops)?
-                    } else {
-                        ensemble.forward(self.ctx, &crops)?.read(self.ctx)?
-                    };
+                    let per_member = ensemble.forward_host(self.ctx, &crops, *rotation_ensemble)?;
                     for (ci, &i) in runnable.iter().enumerate() {
                         outputs[i] =
                             per_member.iter().map(|m| (m[ci].query.clone(), m[ci].mask_logits.clone())).collect();

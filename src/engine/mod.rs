@@ -89,8 +89,9 @@ impl EngineConfig {
 pub enum MemberSource {
     /// Trained (or freshly initialised) SurfEmb networks; `object_index` maps obj_id → decoder / key-net index.
     Networks {
-        /// The members, resident on the device.
-        ensemble: nets::Ensemble,
+        /// The members, on the WGSL or the CPU backend ([`nets::Networks`]; `nets::Ensemble` converts with
+        /// `.into()`).
+        ensemble: nets::Networks,
         /// obj_id → object index in the checkpoints.
         object_index: BTreeMap<u32, usize>,
         /// Run SurfEmb's 4-rotation test-time ensemble.
@@ -222,12 +223,9 @@ impl<'g> Engine<'g> {
                 MemberSource::Networks { ensemble, object_index, .. } => match object_index.get(&model.id) {
                     Some(&oi) => {
                         let pts = normalised_points(&points_mm, center_mm, sphere.radius_mm);
-                        // Computed once per member and kept on the device by the ensemble's key cache; the
+                        // Computed once per member (kept on the device by the WGSL backend's key cache); the
                         // correspondence stage takes host copies.
-                        ensemble.cache_keys(ctx, oi, &pts)?;
-                        let keys = (0..ensemble.len())
-                            .map(|m| ensemble.read_cached_keys(ctx, m, oi))
-                            .collect::<Result<Vec<_>>>()?;
+                        let keys = ensemble.object_keys(ctx, oi, &pts)?;
                         (keys, Vec::new())
                     }
                     None => continue,

@@ -28,8 +28,11 @@
 //! ([`Ensemble::cache_keys`], [`Ensemble::cached_keys`], [`Ensemble::read_cached_keys`]).
 //! The f64 reference of every layer and of both nets is [`cpu`].
 
+pub mod backend;
+pub mod burn_net;
 pub mod conv;
 pub mod cpu;
+pub mod cpu_backend;
 pub mod init;
 pub mod key_net;
 pub mod query_net;
@@ -38,6 +41,7 @@ pub mod rotate;
 pub mod torch_ckpt;
 pub mod weights;
 
+pub use backend::{NetsBackend, Networks};
 pub use conv::ConvKernel;
 pub use cpu::{rotate_back_hwc, rotate_chw};
 pub use key_net::KeyNet;

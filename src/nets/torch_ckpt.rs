@@ -11,9 +11,11 @@
 
 mod pickle;
 mod value;
+mod write;
 
 pub use pickle::MAX_STACK;
 pub use value::MAX_DEPTH;
+pub use write::{write_surfemb_ckpt, HyperValue, FC_CLASSES, LIGHTNING_VERSION};
 
 use super::weights::{StateDict, Tensor};
 use crate::{Error, Result};

@@ -29,9 +29,19 @@ pub struct BenchArgs {
     /// Network crop side, px, a multiple of 32 in 32..=1024 (default 64; quick 32).
     #[arg(long)]
     pub nets_res: Option<usize>,
-    /// Skip the network stage.
+    /// Skip the network stage (both backends).
     #[arg(long)]
     pub no_nets: bool,
+    /// Skip the CPU-backend rows (burn-flex) and the SGEMM measurement.
+    #[arg(long)]
+    pub no_cpu_nets: bool,
+    /// Points of the key rows, 4..=262144 (default 5 000; quick 1 000).
+    #[arg(long)]
+    pub key_points: Option<usize>,
+    /// Members of the CPU goal row (one 224² crop at w = 1 against 3× the SGEMM floor), 0..=64; 0 skips it
+    /// (default 10; quick 0).
+    #[arg(long)]
+    pub goal_members: Option<usize>,
     /// A models folder (its first object is benchmarked; default: the shipped LM-O object 5).
     #[arg(long)]
     pub models: Option<PathBuf>,
@@ -67,7 +77,18 @@ pub fn bench(a: &BenchArgs) -> Result<Value> {
         limits::check_res_px("--nets-res", u32::try_from(r).unwrap_or(u32::MAX), true)?;
         cfg.nets_res_px = r;
     }
+    if let Some(m) = a.key_points {
+        limits::check_surface_samples("--key-points", m)?;
+        cfg.key_points = m;
+    }
+    if let Some(g) = a.goal_members {
+        if g > 0 {
+            limits::check_members("--goal-members", g)?;
+        }
+        cfg.goal_members = g;
+    }
     cfg.nets = !a.no_nets;
+    cfg.cpu_nets = !a.no_cpu_nets;
     cfg.validate()?;
     let models_dir =
         a.models.clone().unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/models/lmo"));

@@ -18,6 +18,27 @@ use serde_json::{json, Value};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+/// `--nets-backend` values.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum NetsBackendArg {
+    /// CPU where the adapter is a CPU device, WGSL otherwise.
+    Auto,
+    /// WGSL on the adapter.
+    Wgsl,
+    /// burn on the CPU.
+    Cpu,
+}
+
+impl From<NetsBackendArg> for posemble::nets::NetsBackend {
+    fn from(a: NetsBackendArg) -> Self {
+        match a {
+            NetsBackendArg::Auto => posemble::nets::NetsBackend::Auto,
+            NetsBackendArg::Wgsl => posemble::nets::NetsBackend::Wgsl,
+            NetsBackendArg::Cpu => posemble::nets::NetsBackend::Cpu,
+        }
+    }
+}
+
 /// How the engine is built (shared by infer, estimate, debug, demo).
 #[derive(clap::Args, Clone, Debug)]
 pub struct EngineOpts {
@@ -30,6 +51,10 @@ pub struct EngineOpts {
     /// SurfEmb's 4-rotation test-time ensemble (networks only).
     #[arg(long)]
     pub rotation_ensemble: bool,
+    /// Where the networks run: `auto` (the CPU backend when the adapter is a CPU device such as lavapipe,
+    /// WGSL otherwise), `wgsl` or `cpu`.
+    #[arg(long, value_enum, default_value_t = NetsBackendArg::Auto)]
+    pub nets_backend: NetsBackendArg,
     /// Run the SIMULATED ensemble (no trained weights needed; uses the dataset's GT poses to fake the networks).
     #[arg(long)]
     pub simulated: bool,
@@ -95,6 +120,7 @@ impl EngineOpts {
         json!({
             "source": if self.simulated { "SIMULATED" } else { "networks" },
             "weights": self.weights, "object_ids": self.object_ids, "rotation_ensemble": self.rotation_ensemble,
+            "nets_backend": posemble::nets::NetsBackend::from(self.nets_backend).name(),
             "members": if self.simulated { self.members } else { 0 }, "sigma": self.sigma, "outliers": self.outliers,
             "res_px": cfg.crop.res_px, "n_hyp": cfg.estimator.n_hyp, "surface_samples": cfg.surface_samples,
             "refine": cfg.estimator.refine, "seed": self.seed,
@@ -131,7 +157,8 @@ impl EngineOpts {
                      (the repository ships no trained weights)"
                 );
             }
-            let ensemble = posemble::nets::Ensemble::load(ctx, &self.weights)?;
+            let paths = posemble::nets::weights::member_paths(&self.weights)?;
+            let ensemble = posemble::nets::Networks::load(ctx, &paths, self.nets_backend.into())?;
             let ids = if self.object_ids.is_empty() { models.ids() } else { self.object_ids.clone() };
             if ids.len() > ensemble.n_objects() {
                 anyhow::bail!(

@@ -22,6 +22,7 @@ use serde_json::{json, Value};
 use std::path::{Path, PathBuf};
 
 mod p3p;
+mod train;
 
 #[derive(Parser)]
 #[command(name = "posemble", version, about = "6D object poses with calibrated deep-ensemble uncertainty")]
@@ -129,21 +130,11 @@ enum Cmd {
     /// Per-stage throughput for N ∈ {1, 5, 10} members against the device's measured FLOP and byte floors;
     /// prints a table and writes JSON.
     Bench(bench::BenchArgs),
-    /// Writes N new SurfEmb members (He-normal convs, identity BN, SIREN init) as DIR/member_NN.safetensors.
-    InitEnsemble {
-        /// Members.
-        #[arg(long)]
-        members: usize,
-        /// Objects (one decoder and one SIREN each).
-        #[arg(long)]
-        objects: usize,
-        /// Seed; member i draws from its own stream, the same seed gives identical files.
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        /// Output folder.
-        #[arg(long)]
-        out: PathBuf,
-    },
+    /// Trains one SurfEmb member (query U-Net + key nets) on a BOP train_pbr set, on the CPU (burn).
+    Train(train::TrainArgs),
+    /// Writes N new SurfEmb members (He-normal convs, identity BN, SIREN init) of width w as
+    /// DIR/member_NN.safetensors or, with --format ckpt, as SurfEmb Lightning checkpoints DIR/member_NN.ckpt.
+    InitEnsemble(nets::InitEnsembleArgs),
     /// Query-net forward of one crop: DIR/mask_logits.npy (H×W) and DIR/query.npy (H×W×12); with several
     /// members both gain a leading member axis.
     Forward {
@@ -301,7 +292,8 @@ fn run(cli: Cli) -> Result<Value> {
         Cmd::Estimate(a) => infer::estimate(&a),
         Cmd::Debug(a) => infer::debug(&a),
         Cmd::Bench(a) => bench::bench(&a),
-        Cmd::InitEnsemble { members, objects, seed, out } => nets::init_ensemble(members, objects, seed, &out),
+        Cmd::Train(a) => train::run(&a),
+        Cmd::InitEnsemble(a) => nets::init_ensemble(&a),
         Cmd::Forward { weights, object_index, image, input, rotation_ensemble, out } => {
             nets::forward(&weights, object_index, image.as_deref(), input.as_deref(), rotation_ensemble, &out)
         }

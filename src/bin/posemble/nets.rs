@@ -3,25 +3,92 @@
 use anyhow::{Context, Result};
 use posemble::gpu::GpuContext;
 use posemble::io::npy::write_npy_f32;
+use posemble::nets::torch_ckpt::{self, HyperValue};
 use posemble::nets::{init, normalize_rgb, weights, Crop, CropOutput, Ensemble};
 use posemble::Error;
 use serde_json::{json, Value};
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-/// Writes N freshly initialised members (paper's initialisation) as safetensors.
-pub fn init_ensemble(members: usize, objects: usize, seed: u64, out: &Path) -> Result<Value> {
+/// Member file format of `init-ensemble`.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum MemberFormat {
+    /// posemble's safetensors (DIR/member_NN.safetensors).
+    Safetensors,
+    /// SurfEmb's PyTorch Lightning checkpoint (DIR/member_NN.ckpt), loadable by SurfEmb's strict loader at w = 1.
+    Ckpt,
+}
+
+/// `posemble init-ensemble`.
+#[derive(clap::Args, Clone, Debug)]
+pub struct InitEnsembleArgs {
+    /// Members, 1..=64.
+    #[arg(long)]
+    pub members: usize,
+    /// Objects (one decoder and one SIREN each), 1..=64.
+    #[arg(long)]
+    pub objects: usize,
+    /// Seed; member i draws from its own stream, the same seed gives identical files.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Width multiplier w: every encoder/decoder channel count is SurfEmb's × w (1, 0.5, 0.25 or 0.125).
+    #[arg(long, default_value_t = 1.0)]
+    pub width: f64,
+    /// SIREN hidden width, 1..=4096 (SurfEmb: 256).
+    #[arg(long, default_value_t = posemble::nets::weights::SURFEMB_SIREN_HIDDEN)]
+    pub siren_hidden: usize,
+    /// File format.
+    #[arg(long, value_enum, default_value_t = MemberFormat::Safetensors)]
+    pub format: MemberFormat,
+    /// Output folder.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+/// Writes N freshly initialised members (paper's initialisation) of width w as safetensors or SurfEmb `.ckpt`.
+pub fn init_ensemble(a: &InitEnsembleArgs) -> Result<Value> {
+    let (members, objects, seed, out) = (a.members, a.objects, a.seed, a.out.as_path());
     if !(1..=init::MAX_MEMBERS).contains(&members) {
         anyhow::bail!(
-            "--members {members}: must be 1 to {} (each member is a file of 45 MB + 27 MB per object)",
+            "--members {members}: must be 1 to {} (each member is a file of 45 MB + 27 MB per object at w = 1)",
             init::MAX_MEMBERS
         );
     }
     if !(1..=init::MAX_OBJECTS).contains(&objects) {
         anyhow::bail!("--objects {objects}: must be 1 to {} (BOP's largest dataset has 33 objects)", init::MAX_OBJECTS);
     }
-    let paths = init::init_ensemble(out, members, objects, seed)?;
-    let params = init::init_member(seed, 0, objects).parameter_count();
-    Ok(json!({ "members": paths, "objects": objects, "seed": seed, "parameters_per_member": params }))
+    let shape = weights::NetShape::from_width(a.width, a.siren_hidden)
+        .with_context(|| format!("--width {} --siren-hidden {}", a.width, a.siren_hidden))?;
+    let paths = match a.format {
+        MemberFormat::Safetensors => init::init_ensemble_with(out, members, objects, seed, shape)?,
+        MemberFormat::Ckpt => {
+            std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
+            let hyper = BTreeMap::from([
+                ("posemble_init".to_string(), "He normal convs, identity BN, SIREN uniform".into()),
+                ("posemble_seed".to_string(), HyperValue::Str(seed.to_string())),
+            ]);
+            (0..members)
+                .map(|m| {
+                    let w = init::init_member_with(seed, m as u32, objects, shape);
+                    let mut hyper = hyper.clone();
+                    hyper.insert("posemble_member".to_string(), HyperValue::Int(m as i64));
+                    let path = out.join(format!("member_{m:02}.ckpt"));
+                    torch_ckpt::write_surfemb_ckpt(&path, &w, &hyper, 0)?;
+                    Ok(path)
+                })
+                .collect::<posemble::Result<Vec<_>>>()?
+        }
+    };
+    let params = init::init_member_with(seed, 0, objects, shape).parameter_count();
+    Ok(json!({
+        "members": paths,
+        "objects": objects,
+        "seed": seed,
+        "width": shape.width_multiplier(),
+        "siren_hidden": shape.siren_hidden,
+        "format": format!("{:?}", a.format).to_lowercase(),
+        "parameters_per_member": params,
+    }))
 }
 
 fn load(ctx: &GpuContext, w: &[PathBuf]) -> Result<(Ensemble, Vec<PathBuf>)> {
