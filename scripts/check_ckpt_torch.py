@@ -195,7 +195,8 @@ def check(path, posemble, res):
             assert v.dtype == torch.float32 and v.is_contiguous(), (k, v.dtype)
     same = [("cnn.layer0.0.weight", "cnn.base_model.conv1.weight"),
             ("cnn.layer1.1.0.bn1.running_var", "cnn.base_model.layer1.0.bn1.running_var"),
-            ("cnn.layer4.0.downsample.1.num_batches_tracked", "cnn.base_model.layer4.0.downsample.1.num_batches_tracked")]
+            ("cnn.layer4.0.downsample.1.num_batches_tracked",
+             "cnn.base_model.layer4.0.downsample.1.num_batches_tracked")]
     for a, b in same:
         assert sd[a].untyped_storage().data_ptr() == sd[b].untyped_storage().data_ptr(), (a, b)
     n_params = sum(p.numel() for p in model.parameters())

@@ -461,9 +461,9 @@ fn write_zip(file: std::fs::File, pkl: &[u8], storages: &[Storage]) -> std::resu
 /// `hyper_parameters` = SurfEmb's `__init__` arguments (those the member implies, `n_objs`, `emb_dim`, `mlp_name`,
 /// `mlp_hidden_features`, `mlp_hidden_layers`, `separate_decoders`, `align_corners`, `width_multiplier`, may not
 /// be changed; the others default to SurfEmb's and may be overridden with a value of their type) followed by the
-/// caller's other keys, and `global_step` (≤ i64::MAX). SurfEmb's own code builds only w = 1 networks; other widths
-/// load where the modules are built with the width (scripts/check_ckpt_torch.py). The file is written next to
-/// `path` and renamed into place, so a failed write leaves any earlier file intact; errors name `path`.
+/// caller's other keys, `global_step` (≤ i64::MAX) and `epoch` 0. SurfEmb's own code builds only w = 1 networks;
+/// other widths load where the modules are built with the width (scripts/check_ckpt_torch.py). The file is written
+/// next to `path` and renamed into place, so a failed write leaves any earlier file intact; errors name `path`.
 pub fn write_surfemb_ckpt(
     path: impl AsRef<Path>,
     member: &MemberWeights,
