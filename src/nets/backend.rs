@@ -53,6 +53,8 @@ impl NetsBackend {
 }
 
 /// An ensemble's networks on one of the two backends.
+// Built once per engine; boxing the WGSL ensemble would only add an indirection.
+#[allow(clippy::large_enum_variant)]
 pub enum Networks {
     /// WGSL, weights resident on the device.
     Wgsl(Ensemble),

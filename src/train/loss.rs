@@ -7,9 +7,10 @@ use burn::tensor::{Int, Tensor};
 /// The per-pixel BCE is capped at this value, as PyTorch's `binary_cross_entropy` clamps its logs at −100.
 pub const BCE_CAP: f64 = 100.0;
 
-/// softplus(x) = log(1 + eˣ), computed without overflow: max(x, 0) + log1p(e^{−|x|}).
+/// softplus(x) = log(1 + eˣ), computed without overflow: max(x, 0) + log1p(e^{−|x|}), with max(x, 0) written as
+/// (x + |x|)/2 so that autodiff gives the true derivative ½ at x = 0 (a clamp would give 1).
 fn softplus(x: Tensor<2>) -> Tensor<2> {
-    x.clone().clamp_min(0.0) + (x.abs().neg()).exp().log1p()
+    (x.clone() + x.clone().abs()) * 0.5 + x.abs().neg().exp().log1p()
 }
 
 /// Mean over all pixels of BCE(σ(ℓ), m) = m·softplus(−ℓ) + (1 − m)·softplus(ℓ), each term capped at

@@ -345,6 +345,12 @@ pub fn train(
             ));
         }
         member = BurnMember::from_weights(&c.weights, &device)?.require_grad();
+        if c.step > cfg.steps {
+            return Err(Error::invalid(
+                format!("--resume {}", ckpt_path.display()),
+                format!("the checkpoint is at step {} > --steps {}", c.step, cfg.steps),
+            ));
+        }
         opt.import(&member, c.moments, c.step)?;
     } else if resume {
         return Err(Error::invalid("--resume", format!("no checkpoint at {}", ckpt_path.display())));

@@ -264,7 +264,11 @@ fn engine_runs_real_networks_end_to_end() {
     let weights: Vec<_> =
         (0..2).map(|m| posemble::nets::init::init_member(common::seed("engine_nets"), m, 1)).collect();
     let ensemble = posemble::nets::Ensemble::new(ctx(), &weights).expect("ensemble");
-    let source = MemberSource::Networks { ensemble: ensemble.into(), object_index: [(det.obj_id, 0)].into(), rotation_ensemble: false };
+    let source = MemberSource::Networks {
+        ensemble: ensemble.into(),
+        object_index: [(det.obj_id, 0)].into(),
+        rotation_ensemble: false,
+    };
     let mut cfg = small_config(1);
     cfg.crop.res_px = 32;
     cfg.surface_samples = 500;
