@@ -6,15 +6,16 @@
 //!   a bilinear ×2 from slices, channel concat, the SIREN sine layer, linear), each on tiny shapes, every element
 //!   of every input checked;
 //! - **loss**: [`mask_bce`] (cap region included), [`info_nce`], [`gather_queries`], every element;
-//! - **member**: the coordinator's layers in composition through the public [`BurnMember`]: the key nets
-//!   (every parameter element) and the query net in BatchNorm eval and train mode (directional derivatives of the
-//!   training loss w.r.t. the input and one tensor of each layer kind, stem to head, two objects).
+//! - **member**: the net's own layers (src/nets/burn_net/layers.rs) composed, through the public
+//!   [`BurnMember`]: the key nets (every parameter element) and the query net in BatchNorm eval and train mode
+//!   (directional derivatives of the training loss w.r.t. the input and one tensor of each layer kind, stem to
+//!   head, two objects).
 //!
 //! The layer functions themselves are `pub(crate)`; the member tests reach them through the public API.
-//! Tolerances (stated, measured values are printed): ops and loss |g_ad − g_fd| ≤ 1e-7·max|g_fd| per input
-//! with h = 1e-5; member level |Δ| ≤ 1e-6·‖g‖ + 2e-8·|loss| (the rounding floor) with h = 1e-6, where a finite
-//! difference that disagrees with itself at h/2 (a ReLU kink or max-pool switch inside ±h) is redrawn along
-//! another direction.
+//! Tolerances (stated; measured values are printed): ops and loss |g_ad − g_fd| ≤ 1e-7·max|g_fd| per input
+//! with h = 1e-5 (1e-6 for the sine layers, whose ω₀ = 30 makes the truncation error larger); member level
+//! |Δ| ≤ 1e-6·‖g‖ + 2e-8·|loss| (the rounding floor) with h = 1e-6, where a finite difference that disagrees
+//! with itself at h/2 (a ReLU kink or max-pool switch inside ±h) is redrawn along another direction.
 
 use crate::common;
 use burn::tensor::activation::relu;
@@ -29,6 +30,9 @@ use posemble::train::loss::{gather_queries, info_nce, mask_bce};
 
 /// Finite-difference step of the op and loss checks.
 const H_OPS: f64 = 1e-5;
+/// Step of the sine-layer checks: ω₀ = 30 (three times in the key net) makes the third derivative large, so a
+/// smaller step keeps the truncation error (h²·f‴/6) under the tolerance.
+const H_SIREN: f64 = 1e-6;
 /// Op and loss tolerance, relative to the largest |gradient| of the input.
 const TOL_OPS: f64 = 1e-7;
 /// Finite-difference step of the member checks.
@@ -252,7 +256,7 @@ fn siren_sine_and_linear_layer_gradients() {
             + t[2].clone().reshape([1, fout])
     };
     let f = |t: Vec<Tensor<1>>| weighted_sum((lin(&t) * 30.0).sin(), seed);
-    grad_check("SIREN sine layer sin(30·(x·Wᵀ + b))", &[x.clone(), w.clone(), b.clone()], &f, H_OPS, TOL_OPS);
+    grad_check("SIREN sine layer sin(30·(x·Wᵀ + b))", &[x.clone(), w.clone(), b.clone()], &f, H_SIREN, TOL_OPS);
     let f = |t: Vec<Tensor<1>>| weighted_sum(lin(&t), seed ^ 1);
     grad_check("linear x·Wᵀ + b", &[x, w, b], &f, H_OPS, TOL_OPS);
 }
@@ -482,7 +486,7 @@ fn key_net_gradients_every_parameter() {
     };
     let mut inputs = host_params;
     inputs.push(pts);
-    grad_check("SIREN key net (every parameter and the points)", &inputs, &f, H_OPS, TOL_OPS);
+    grad_check("SIREN key net (every parameter and the points)", &inputs, &f, H_SIREN, TOL_OPS);
 }
 
 /// The query-net check in one BatchNorm mode: directional derivatives of the training loss w.r.t. the input
