@@ -127,6 +127,9 @@ fn check_crops(crops: &[Crop]) -> Result<usize> {
                 format!("{} floats: every crop must be 3×res² with one res divisible by 32", c.input.len()),
             ));
         }
+        if let Some(j) = c.input.iter().position(|v| !v.is_finite()) {
+            return Err(Error::invalid(format!("crop {i}"), format!("non-finite input {} at index {j}", c.input[j])));
+        }
     }
     Ok(res)
 }
