@@ -2,8 +2,8 @@
 //! dashed line for the mask BCE (the same colour per run), so the ten members of an ensemble fit one picture.
 
 use super::font::{register_with_plotters, FAMILY};
-use super::plots::PLOT_SIZE_PX;
-use crate::{Error, Result};
+use super::plots::{plot_err, save_rgb, PALETTE, PLOT_SIZE_PX};
+use crate::Result;
 use plotters::prelude::*;
 use std::path::Path;
 
@@ -16,23 +16,6 @@ pub struct LossSeries {
     pub nce: Vec<(f64, f64)>,
     /// (optimizer step, mask BCE loss).
     pub mask: Vec<(f64, f64)>,
-}
-
-const PALETTE: [RGBColor; 10] = [
-    RGBColor(31, 119, 180),
-    RGBColor(255, 127, 14),
-    RGBColor(44, 160, 44),
-    RGBColor(214, 39, 40),
-    RGBColor(148, 103, 189),
-    RGBColor(140, 86, 75),
-    RGBColor(227, 119, 194),
-    RGBColor(0, 0, 128),
-    RGBColor(188, 189, 34),
-    RGBColor(23, 190, 207),
-];
-
-fn plot_err(path: &Path, e: impl std::fmt::Display) -> Error {
-    Error::invalid(format!("plot {}", path.display()), e.to_string())
 }
 
 /// Draws the curves of `runs` into `path` (PNG). Non-finite or non-positive losses are left out of the line (a log
@@ -97,9 +80,5 @@ pub fn plot_loss_curves(path: impl AsRef<Path>, title: &str, runs: &[LossSeries]
             .map_err(|e| plot_err(path, e))?;
         root.present().map_err(|e| plot_err(path, e))?;
     }
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-    }
-    let img = image::RgbImage::from_raw(w, h, buf).ok_or_else(|| plot_err(path, "bitmap size mismatch"))?;
-    img.save_with_format(path, image::ImageFormat::Png).map_err(|e| plot_err(path, e))
+    save_rgb(path, buf, (w, h))
 }

@@ -23,7 +23,7 @@ pub struct Curve<'a> {
     pub ucs: f64,
 }
 
-const PALETTE: [RGBColor; 10] = [
+pub(crate) const PALETTE: [RGBColor; 10] = [
     RGBColor(31, 119, 180),
     RGBColor(255, 127, 14),
     RGBColor(44, 160, 44),
@@ -36,11 +36,11 @@ const PALETTE: [RGBColor; 10] = [
     RGBColor(23, 190, 207),
 ];
 
-fn plot_err(path: &Path, e: impl std::fmt::Display) -> Error {
+pub(crate) fn plot_err(path: &Path, e: impl std::fmt::Display) -> Error {
     Error::invalid(format!("plot {}", path.display()), e.to_string())
 }
 
-fn save_rgb(path: &Path, buf: Vec<u8>, (w, h): (u32, u32)) -> Result<()> {
+pub(crate) fn save_rgb(path: &Path, buf: Vec<u8>, (w, h): (u32, u32)) -> Result<()> {
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     }
