@@ -124,7 +124,7 @@ pub fn measure_sgemm(n: usize, reps: usize) -> Result<SgemmPeak> {
     }
     let want: Vec<f64> = (0..n).map(|j| (0..n).map(|k| a[k] as f64 * b[k * n + j] as f64).sum()).collect();
     let err = crate::nets::cpu::rel_l2(&row, &want);
-    if row.len() != n || !(err <= 1e-4) {
+    if row.len() != n || err.is_nan() || err > 1e-4 {
         return Err(Error::invalid("sgemm bench", format!("burn-flex matmul row 0 off by rel L2 {err:e}")));
     }
     let threads = std::thread::available_parallelism().map_or(1, |t| t.get());

@@ -6,10 +6,14 @@
 //! The calibration of these Gaussians over a data set is [`crate::calibration`]'s job.
 
 pub mod alignment;
+pub mod query_calibration;
 pub mod results;
 pub mod statistics;
 
 pub use alignment::{align_members, align_to, AlignedMembers, ContinuousMode, MemberPose};
+pub use query_calibration::{
+    query_calibration_run, QueryCalibration, QueryCalibrationConfig, QueryCalibrationReport, QueryCalibrationRun,
+};
 pub use results::{ensemble_mean_results, EnsembleMean};
 pub use statistics::{
     ensemble_stats, mean_std, query_calibration_set, Components, EnsembleStats, MinMax, Representation, RotationMean,

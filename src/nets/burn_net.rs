@@ -9,8 +9,10 @@
 //! file formats all see the same keys. Inputs are NCHW crops normalised as [`super::normalize_rgb`] does; the
 //! output is `[B, 13, H, W]`: channel 0 the mask logit, channels 1..13 the query.
 
+mod infer;
 mod layers;
 
+pub use infer::FoldedMember;
 pub use layers::BnMode;
 
 use super::weights::{MemberWeights, NetShape, StateDict, Tensor as HostTensor, EMB_DIM, SIREN_OMEGA};
@@ -311,16 +313,8 @@ impl BurnMember {
     /// `objects[b]`: `[B, 13, H, W]`. The encoder runs batched; the decoders run once per object on that object's
     /// crops (no BatchNorm there, so grouping changes nothing). In [`BnMode::Train`] the running statistics move.
     pub fn forward(&mut self, x: Tensor<4>, objects: &[usize], mode: BnMode) -> Result<Tensor<4>> {
-        let [b, c, h, w] = x.dims();
-        if c != 3 || b != objects.len() || b == 0 || h % 32 != 0 || w % 32 != 0 {
-            return Err(Error::invalid(
-                "query net input",
-                format!("[{b}, {c}, {h}, {w}] for {} objects: needs [B ≥ 1, 3, 32·k, 32·k]", objects.len()),
-            ));
-        }
-        if let Some(&o) = objects.iter().find(|&&o| o >= self.decoders.len()) {
-            return Err(Error::invalid("object index", format!("{o} ≥ {} decoders", self.decoders.len())));
-        }
+        check_query_input(&x, objects, self.decoders.len())?;
+        let b = objects.len();
         let skips = self.encoder(x, mode);
         if objects.iter().all(|&o| o == objects[0]) {
             return Ok(self.decoder(&skips, objects[0]));
@@ -357,6 +351,21 @@ impl BurnMember {
         debug_assert_eq!(y.dims()[1], EMB_DIM);
         Ok(y)
     }
+}
+
+/// The query net's input checks (shared by [`BurnMember::forward`] and [`FoldedMember::forward`]).
+fn check_query_input(x: &Tensor<4>, objects: &[usize], n_decoders: usize) -> Result<()> {
+    let [b, c, h, w] = x.dims();
+    if c != 3 || b != objects.len() || b == 0 || h % 32 != 0 || w % 32 != 0 {
+        return Err(Error::invalid(
+            "query net input",
+            format!("[{b}, {c}, {h}, {w}] for {} objects: needs [B ≥ 1, 3, 32·k, 32·k]", objects.len()),
+        ));
+    }
+    if let Some(&o) = objects.iter().find(|&&o| o >= n_decoders) {
+        return Err(Error::invalid("object index", format!("{o} ≥ {n_decoders} decoders")));
+    }
+    Ok(())
 }
 
 /// A tensor's values on the host.

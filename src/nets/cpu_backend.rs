@@ -4,21 +4,29 @@
 //! runs them as multithreaded GEMMs. Same inputs and outputs as [`super::Ensemble`]'s host-side calls, so the
 //! engine only chooses ([`super::backend::Networks`]); everything after the networks stays where it is.
 
-use super::burn_net::{to_vec, BnMode, BurnMember};
+use super::burn_net::{to_vec, BurnMember, FoldedMember};
 use super::cpu::{rotate_inputs, rotation_average};
 use super::weights::{load_member, MemberWeights, NetShape, EMB_DIM, HEAD_CHANNELS};
 use super::{Crop, CropOutput};
 use crate::{Error, Result};
 use burn::tensor::{Device, Tensor, TensorData};
 use std::path::Path;
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 /// Crops per forward call: bounds the live activations (≈ 100 MB per 224² crop at w = 1).
 pub const CPU_CHUNK_CROPS: usize = 8;
 
-/// N members on the CPU.
+/// N members on the CPU: each as loaded (its key nets) and with its BatchNorms folded into the convolutions
+/// (its query net; [`FoldedMember`], computed once here).
 pub struct CpuEnsemble {
     members: Vec<BurnMember>,
+    folded: Vec<FoldedMember>,
+    member_threads: usize,
 }
+
+/// Members run at once by default: two, so that one member's single-threaded stretches inside burn-flex's
+/// convolution (its NHWC copy and weight re-layout) overlap the other's multithreaded GEMMs.
+pub const CPU_MEMBER_THREADS: usize = 2;
 
 impl CpuEnsemble {
     /// The members, converted once. Errors: no members, members with different object counts, or a member
@@ -32,14 +40,22 @@ impl CpuEnsemble {
             ));
         }
         let device = Device::flex();
-        let members = members.iter().map(|m| BurnMember::from_weights(m, &device)).collect::<Result<_>>()?;
-        Ok(CpuEnsemble { members })
+        let members: Vec<BurnMember> =
+            members.iter().map(|m| BurnMember::from_weights(m, &device)).collect::<Result<_>>()?;
+        let folded = members.iter().map(FoldedMember::new).collect::<Result<_>>()?;
+        Ok(CpuEnsemble { members, folded, member_threads: CPU_MEMBER_THREADS })
     }
 
     /// Loads members from files or folders of them ([`load_member`]: safetensors or SurfEmb `.ckpt`).
     pub fn load(paths: &[impl AsRef<Path>]) -> Result<Self> {
         let ws = super::weights::member_paths(paths)?.iter().map(load_member).collect::<Result<Vec<_>>>()?;
         Self::new(&ws)
+    }
+
+    /// Runs up to `n` (≥ 1) members at once (default [`CPU_MEMBER_THREADS`]); the outputs do not depend on it.
+    pub fn with_member_threads(mut self, n: usize) -> Self {
+        self.member_threads = n.max(1);
+        self
     }
 
     /// Members.
@@ -68,7 +84,42 @@ impl CpuEnsemble {
         let res = check_crops(crops)?;
         let inputs: Vec<&[f32]> = crops.iter().map(|c| c.input).collect();
         let objects: Vec<usize> = crops.iter().map(|c| c.object).collect();
-        self.members.iter().map(|m| run_member(m, &inputs, &objects, res)).collect()
+        self.per_member(|m| run_member(m, &inputs, &objects, res))
+    }
+
+    /// `f` on every member, up to `member_threads` at once, in member order.
+    fn per_member<T: Send>(&self, f: impl Fn(&FoldedMember) -> Result<T> + Sync) -> Result<Vec<T>> {
+        let n = self.folded.len();
+        let workers = self.member_threads.min(n);
+        if workers <= 1 {
+            return self.folded.iter().map(f).collect();
+        }
+        let next = AtomicUsize::new(0);
+        let mut slots: Vec<Option<Result<T>>> = (0..n).map(|_| None).collect();
+        let done = std::thread::scope(|s| {
+            let handles: Vec<_> = (0..workers)
+                .map(|_| {
+                    s.spawn(|| {
+                        let mut got = Vec::new();
+                        loop {
+                            let i = next.fetch_add(1, Ordering::Relaxed);
+                            if i >= n {
+                                return got;
+                            }
+                            got.push((i, f(&self.folded[i])));
+                        }
+                    })
+                })
+                .collect();
+            handles.into_iter().map(|h| h.join()).collect::<Vec<_>>()
+        });
+        for got in done {
+            let got = got.map_err(|_| Error::invalid("cpu ensemble", "a member's forward thread panicked"))?;
+            for (i, r) in got {
+                slots[i] = Some(r);
+            }
+        }
+        slots.into_iter().map(|r| r.unwrap_or_else(|| unreachable!("every member ran"))).collect()
     }
 
     /// SurfEmb's 4-rotation test-time ensemble: each crop at 0°, 90°, 180°, 270° through every member, the
@@ -80,21 +131,18 @@ impl CpuEnsemble {
         let rotated: Vec<Vec<f32>> = crops.iter().map(|c| rotate_inputs(c.input, 3, res)).collect();
         let inputs: Vec<&[f32]> = rotated.iter().flat_map(|r| r.chunks_exact(3 * p)).collect();
         let objects: Vec<usize> = crops.iter().flat_map(|c| [c.object; 4]).collect();
-        self.members
-            .iter()
-            .map(|m| {
-                let outs = run_member(m, &inputs, &objects, res)?;
-                let flat: Vec<f32> = outs.iter().flat_map(|o| o.mask_logits.iter().chain(&o.query).copied()).collect();
-                let avg = rotation_average(&flat, res);
-                Ok(avg
-                    .chunks_exact(HEAD_CHANNELS * p)
-                    .map(|c| CropOutput {
-                        mask_logits: c[..p].iter().map(|&v| v as f32).collect(),
-                        query: c[p..].iter().map(|&v| v as f32).collect(),
-                    })
-                    .collect())
-            })
-            .collect()
+        self.per_member(|m| {
+            let outs = run_member(m, &inputs, &objects, res)?;
+            let flat: Vec<f32> = outs.iter().flat_map(|o| o.mask_logits.iter().chain(&o.query).copied()).collect();
+            let avg = rotation_average(&flat, res);
+            Ok(avg
+                .chunks_exact(HEAD_CHANNELS * p)
+                .map(|c| CropOutput {
+                    mask_logits: c[..p].iter().map(|&v| v as f32).collect(),
+                    query: c[p..].iter().map(|&v| v as f32).collect(),
+                })
+                .collect())
+        })
     }
 
     /// Member `member`'s keys of object `obj` for normalised points (n×3 row-major): n×12 row-major.
@@ -135,16 +183,14 @@ fn check_crops(crops: &[Crop]) -> Result<usize> {
 }
 
 /// One member over all inputs, in chunks of [`CPU_CHUNK_CROPS`].
-fn run_member(member: &BurnMember, inputs: &[&[f32]], objects: &[usize], res: usize) -> Result<Vec<CropOutput>> {
+fn run_member(m: &FoldedMember, inputs: &[&[f32]], objects: &[usize], res: usize) -> Result<Vec<CropOutput>> {
     let p = res * res;
     let mut out = Vec::with_capacity(inputs.len());
-    // Eval mode leaves the member unchanged; the clone shares its tensors.
-    let mut m = member.clone();
     for (chunk, objs) in inputs.chunks(CPU_CHUNK_CROPS).zip(objects.chunks(CPU_CHUNK_CROPS)) {
         let b = chunk.len();
         let data: Vec<f32> = chunk.iter().flat_map(|x| x.iter().copied()).collect();
         let x = Tensor::<1>::from_data(TensorData::new(data, [b * 3 * p]), m.device()).reshape([b, 3, res, res]);
-        let y = m.forward(x, objs, BnMode::Eval)?;
+        let y = m.forward(x, objs)?;
         let mask = to_vec(&y.clone().narrow(1, 0, 1))?;
         let query = to_vec(&y.narrow(1, 1, EMB_DIM).permute([0, 2, 3, 1]))?;
         for i in 0..b {

@@ -82,3 +82,75 @@ pub fn plot_loss_curves(path: impl AsRef<Path>, title: &str, runs: &[LossSeries]
     }
     save_rgb(path, buf, (w, h))
 }
+
+/// Most lines read from one training log (a 500 000-step SurfEmb run logs one line per step).
+pub const MAX_LOG_LINES: usize = 10_000_000;
+
+/// A run's losses from the `log.jsonl` that `posemble train` writes (one object per step with `step`,
+/// `nce_loss` and `mask_loss`), each smoothed by a trailing mean over `window` logged steps (1 = raw), so that ten
+/// noisy per-step curves stay readable in one picture. Errors name the file, the line and the field.
+pub fn read_loss_log(path: impl AsRef<Path>, label: &str, window: usize) -> Result<LossSeries> {
+    use crate::Error;
+    let path = path.as_ref();
+    if window == 0 {
+        return Err(Error::invalid("smoothing window", "must be ≥ 1 step"));
+    }
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let mut raw: Vec<(f64, f64, f64)> = Vec::new();
+    for (i, line) in text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty()) {
+        if raw.len() >= MAX_LOG_LINES {
+            return Err(Error::parse(path, "lines", format!("more than {MAX_LOG_LINES}")));
+        }
+        let v: serde_json::Value =
+            serde_json::from_str(line).map_err(|e| Error::parse(path, format!("line {}", i + 1), e.to_string()))?;
+        let field = |k: &str| {
+            v.get(k)
+                .and_then(|x| x.as_f64())
+                .ok_or_else(|| Error::parse(path, format!("line {}: {k}", i + 1), "missing or not a number"))
+        };
+        raw.push((field("step")?, field("nce_loss")?, field("mask_loss")?));
+    }
+    if raw.is_empty() {
+        return Err(Error::parse(path, "lines", "no logged step"));
+    }
+    let smooth = |k: usize, pick: fn(&(f64, f64, f64)) -> f64| -> f64 {
+        let lo = (k + 1).saturating_sub(window);
+        raw[lo..=k].iter().map(pick).sum::<f64>() / (k + 1 - lo) as f64
+    };
+    let nce = (0..raw.len()).map(|k| (raw[k].0, smooth(k, |r| r.1))).collect();
+    let mask = (0..raw.len()).map(|k| (raw[k].0, smooth(k, |r| r.2))).collect();
+    Ok(LossSeries { label: label.to_string(), nce, mask })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn read_loss_log_smooths_with_a_trailing_mean_and_names_bad_lines() {
+        let dir = std::env::temp_dir().join(format!("posemble-losslog-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("log.jsonl");
+        let lines = [(0, 4.0, 1.0), (1, 2.0, 3.0), (2, 6.0, 2.0)];
+        let text: String = lines
+            .iter()
+            .map(|(s, n, m)| format!("{{\"step\":{s},\"nce_loss\":{n},\"mask_loss\":{m},\"seconds\":0.1}}\n"))
+            .collect();
+        std::fs::write(&p, text).unwrap();
+        let s = read_loss_log(&p, "seed 0", 2).unwrap();
+        // Trailing means over 2: nce 4, (4+2)/2, (2+6)/2; mask 1, 2, 2.5.
+        assert_eq!(s.nce, vec![(0.0, 4.0), (1.0, 3.0), (2.0, 4.0)]);
+        assert_eq!(s.mask, vec![(0.0, 1.0), (1.0, 2.0), (2.0, 2.5)]);
+        assert_eq!(read_loss_log(&p, "raw", 1).unwrap().nce[2], (2.0, 6.0));
+        assert!(read_loss_log(&p, "w0", 0).is_err());
+        std::fs::write(&p, "{\"step\":0,\"nce_loss\":1.0,\"mask_loss\":1.0}\n{\"step\":1,\"mask_loss\":2}\n").unwrap();
+        let e = read_loss_log(&p, "bad", 1).unwrap_err().to_string();
+        assert!(e.contains("line 2: nce_loss") && e.contains("log.jsonl"), "{e}");
+        std::fs::write(&p, "").unwrap();
+        assert!(read_loss_log(&p, "empty", 1).is_err());
+        let png = dir.join("loss.png");
+        plot_loss_curves(&png, "t", &[read_loss_log(dir.join("missing.jsonl"), "m", 1).unwrap_or_default()])
+            .expect_err("a run with no points is an error");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}

@@ -260,7 +260,20 @@ fn demo_runs_the_simulated_ensemble_end_to_end_and_says_so() {
     let dir = common::tmp_dir("cli_demo");
     let out = dir.join("demo");
     let o = out.to_str().expect("p");
-    let args = ["demo", "--images", "1", "--members", "2", "--hypotheses", "200", "--res", "64", "--samples", "1000"];
+    let args = [
+        "demo",
+        "--simulated",
+        "--images",
+        "1",
+        "--members",
+        "2",
+        "--hypotheses",
+        "200",
+        "--res",
+        "64",
+        "--samples",
+        "1000",
+    ];
     let all: Vec<&str> = args.iter().copied().chain(["--no-vsd", "--out", o]).collect();
     let (code, stdout, err) = posemble(&all);
     assert_eq!(code, 0, "{err}");
@@ -277,4 +290,40 @@ fn demo_runs_the_simulated_ensemble_end_to_end_and_says_so() {
     let (code, _, err) = posemble(&["infer", "--dataset", &format!("{o}/dataset"), "--gt-crops", "--out", o]);
     assert_eq!(code, 1);
     assert!(err.contains("--simulated") && err.contains("--weights"), "{err}");
+}
+
+#[test]
+fn loss_plot_draws_several_runs_labelled_by_seed_and_names_a_bad_log() {
+    let dir = common::tmp_dir("cli_loss_plot");
+    let mut runs = Vec::new();
+    for seed in [3u64, 7] {
+        let run = dir.join(format!("run{seed}"));
+        std::fs::create_dir_all(&run).unwrap();
+        std::fs::write(run.join("config.json"), format!("{{\"seed\": {seed}, \"steps\": 40}}")).unwrap();
+        let log: String = (0..40)
+            .map(|k| {
+                format!(
+                    "{{\"step\":{k},\"mask_loss\":{},\"nce_loss\":{}}}\n",
+                    0.7 - 0.01 * k as f64,
+                    5.5 - 0.02 * k as f64
+                )
+            })
+            .collect();
+        std::fs::write(run.join("log.jsonl"), log).unwrap();
+        runs.push(run.to_str().expect("p").to_string());
+    }
+    let png = dir.join("loss.png");
+    let (code, stdout, err) =
+        posemble(&["loss-plot", &runs[0], &runs[1], "--smooth", "10", "--out", png.to_str().unwrap()]);
+    assert_eq!(code, 0, "{err}");
+    let v = json(&stdout);
+    let labels: Vec<&str> = v["runs"].as_array().unwrap().iter().map(|r| r["label"].as_str().unwrap()).collect();
+    assert_eq!(labels, ["seed 3", "seed 7"]);
+    // The last point is the trailing mean of steps 30..=39: 5.5 − 0.02 · 34.5.
+    assert!((v["runs"][0]["nce_loss_final"].as_f64().unwrap() - (5.5 - 0.02 * 34.5)).abs() < 1e-9);
+    assert!(image::open(&png).is_ok());
+    std::fs::write(dir.join("run7/log.jsonl"), "{\"step\":0,\"mask_loss\":0.5}\n").unwrap();
+    let (code, _, err) = posemble(&["loss-plot", &runs[1], "--out", png.to_str().unwrap()]);
+    assert_eq!(code, 1);
+    assert!(err.contains("log.jsonl") && err.contains("nce_loss"), "{err}");
 }

@@ -268,7 +268,7 @@ fn dataset_engine_and_evaluation_files_are_byte_identical() {
     // demo: synth + infer + evaluation + debug view in one
     let demo = dir.join("demo");
     let a = ["demo", "--images", "1", "--no-vsd", "--out", &s(&demo)];
-    runs.check(strings(&[&a[..], &TINY_ENGINE[1..]].concat()), vec![demo]);
+    runs.check(strings(&[&a[..], &TINY_ENGINE[..]].concat()), vec![demo]);
 
     runs.assert_identical();
 }
@@ -314,6 +314,16 @@ fn calibration_and_p3p_files_are_byte_identical() {
         }
         runs.check(a, vec![out]);
     }
+
+    // loss-plot over a training log
+    let run = dir.join("train_run");
+    std::fs::create_dir_all(&run).unwrap();
+    let log: String = (0..30)
+        .map(|k| format!("{{\"step\":{k},\"mask_loss\":{},\"nce_loss\":5.5}}\n", 0.6 - 0.01 * k as f64))
+        .collect();
+    std::fs::write(run.join("log.jsonl"), log).unwrap();
+    let loss_png = dir.join("loss.png");
+    runs.check(strings(&["loss-plot", &s(&run), "--out", &s(&loss_png)]), vec![loss_png]);
 
     assert!(cal.contains("\"ucs\""), "calibrate printed its metrics: {cal}");
     runs.assert_identical();

@@ -279,7 +279,7 @@ fn demo_on_a_terminal_prints_no_json_and_writes_report_json() {
     let err_log = dir.join("stderr.txt");
     // `script` gives the command a terminal for stdout; stderr goes to a file, so the captured text is stdout.
     let cmd = format!(
-        "{} demo --images 1 --members 2 --hypotheses 200 --res 64 --samples 1000 --no-vsd --out {} 2>{}",
+        "{} demo --simulated --images 1 --members 2 --hypotheses 200 --res 64 --samples 1000 --no-vsd --out {} 2>{}",
         env!("CARGO_BIN_EXE_posemble"),
         p(&out),
         p(&err_log)

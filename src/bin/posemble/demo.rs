@@ -18,6 +18,22 @@ use std::path::{Path, PathBuf};
 /// Most images the demo synthesises (one scene): it is a demonstration, not a dataset generator (use `synth`).
 const MAX_DEMO_IMAGES: u64 = 100;
 
+/// The ten members shipped in the repository (`posemble train`, seeds 0–9; assets/SOURCES.md has the commands).
+pub fn shipped_members_dir() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/members")
+}
+
+/// Crop side the shipped members were trained at (their `--res`); the demo runs them at it.
+pub const SHIPPED_MEMBERS_RES_PX: u32 = 64;
+
+/// Image size of the shipped members' training images (`synth --width 320 --height 240`): the demo scene has the
+/// same size, so that objects cover as many pixels as in training.
+pub const SHIPPED_MEMBERS_IMAGE_PX: (u32, u32) = (320, 240);
+
+/// Seed of the demo scene with the shipped members: the held-out split's (`synth --split test --seed 1001`); the
+/// members were trained on `synth --split train_pbr --seed 1` and never saw it.
+pub const HELD_OUT_SEED: u64 = 1001;
+
 /// `posemble demo` arguments.
 #[derive(clap::Args, Clone, Debug)]
 pub struct DemoArgs {
@@ -120,6 +136,26 @@ fn print_human(v: &Value, rows: &[Value]) {
         eprintln!("BOP AR (ensemble mean): {}", b["ensemble_mean"]);
         eprintln!("BOP AR (ensemble mean, by domain): {}", b["ensemble_mean_by_domain"]);
         eprintln!("BOP AR (members, mean/std): {}", b["members_mean_std"]);
+        let per_member: Vec<String> = b["members"]
+            .as_array()
+            .into_iter()
+            .flatten()
+            .map(|m| match m["AR"].as_f64() {
+                Some(x) => format!("{x:.3}"),
+                // Without VSD, AR is undefined: show the two recalls that are.
+                None => format!(
+                    "(MSPD {:.3}, MSSD {:.3})",
+                    m["AR_MSPD"].as_f64().unwrap_or(f64::NAN),
+                    m["AR_MSSD"].as_f64().unwrap_or(f64::NAN)
+                ),
+            })
+            .collect();
+        if !per_member.is_empty() {
+            eprintln!("BOP AR per member: {}", per_member.join(" "));
+        }
+    }
+    if let Some(q) = v.get("query_calibration").filter(|q| !q.is_null()) {
+        eprintln!("query-model calibration (pixel-wise, min–max normalised): {q}");
     }
     if let Some(c) = v.get("calibration") {
         for d in c.as_array().into_iter().flatten() {
@@ -136,16 +172,29 @@ pub fn demo(a: &DemoArgs) -> Result<Value> {
     a.engine.normalised().config()?;
     let models = a.models.clone().unwrap_or_else(crate::default_models);
     let dataset = a.out.join("dataset");
-    let synth_cfg = posemble::synth::SynthConfig {
+    let mut engine = a.engine.normalised();
+    // Real networks by default: the shipped members, unless --weights names others or --simulated asks for the
+    // simulation.
+    let shipped = !engine.simulated && engine.weights.is_empty();
+    if shipped {
+        let dir = shipped_members_dir();
+        if !dir.is_dir() {
+            anyhow::bail!("no shipped members at {}: pass --weights DIR or --simulated", dir.display());
+        }
+        engine.weights = vec![dir];
+        engine.res = Some(engine.res.unwrap_or(SHIPPED_MEMBERS_RES_PX));
+    }
+    engine.quick = true;
+    let mut synth_cfg = posemble::synth::SynthConfig {
         scenes: 1,
         images_per_scene: a.images,
-        seed: a.engine.seed,
+        seed: if shipped { HELD_OUT_SEED } else { a.engine.seed },
         ..Default::default()
     };
+    if shipped {
+        crate::scale_camera(&mut synth_cfg, SHIPPED_MEMBERS_IMAGE_PX.0, SHIPPED_MEMBERS_IMAGE_PX.1)?;
+    }
     let written = crate::synth(&models, &dataset, &synth_cfg)?;
-    let mut engine = a.engine.normalised();
-    engine.simulated = engine.weights.is_empty();
-    engine.quick = true;
     let infer_args = InferArgs {
         dataset: dataset.clone(),
         test_split: "test".into(),
@@ -154,6 +203,7 @@ pub fn demo(a: &DemoArgs) -> Result<Value> {
         models: None,
         max_images: None,
         depth: false,
+        no_query_calibration: false,
         no_eval: false,
         no_vsd: a.no_vsd,
         out: a.out.join("run"),
@@ -161,21 +211,35 @@ pub fn demo(a: &DemoArgs) -> Result<Value> {
     };
     let run = infer_run(&infer_args, true)?;
     let mut v = run.value;
+    let ctx = GpuContext::shared()?;
     let label = if engine.simulated {
         format!(
-            "SIMULATED ensemble of {} members (no trained weights in the repository: each member's query image is \
-             faked from the GT pose with its own random keys + noise σ = {}, {} % wrong correspondences)",
+            "SIMULATED ensemble of {} members (not networks: each member's query image is faked from the GT pose \
+             with its own random keys + noise σ = {}, {} % wrong correspondences)",
             engine.members,
             engine.sigma,
             engine.outliers * 100.0
         )
     } else {
-        format!("trained networks ({} checkpoint paths)", engine.weights.len())
+        let n = posemble::nets::weights::member_paths(&engine.weights)?.len();
+        let backend = posemble::nets::NetsBackend::from(engine.nets_backend).resolve(ctx).name();
+        let what = if shipped {
+            format!(
+                "the shipped members ({}: posemble train, seeds 0–9, see assets/SOURCES.md) on a held-out scene \
+                 (synth seed {HELD_OUT_SEED}, {}×{} px, GT crops at {} px)",
+                shipped_members_dir().display(),
+                SHIPPED_MEMBERS_IMAGE_PX.0,
+                SHIPPED_MEMBERS_IMAGE_PX.1,
+                engine.res.unwrap_or(SHIPPED_MEMBERS_RES_PX)
+            )
+        } else {
+            format!("{} weight paths given", engine.weights.len())
+        };
+        format!("REAL trained networks: {n} members, {what}; networks on the {backend} backend")
     };
     v["ensemble_label"] = json!(label);
     v["dataset"] = written;
     // Debug view of detection 0 with the dataset-level reliability curves.
-    let ctx = GpuContext::shared()?;
     let mset = ModelSet::load(dataset.join("models"))?;
     let mut eng = engine.build(ctx, &mset)?;
     eng.config.keep_debug = true;

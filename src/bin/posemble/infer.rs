@@ -153,8 +153,8 @@ impl EngineOpts {
         } else {
             if self.weights.is_empty() {
                 anyhow::bail!(
-                    "no ensemble: pass --weights (SurfEmb checkpoints or safetensors) or --simulated \
-                     (the repository ships no trained weights)"
+                    "no ensemble: pass --weights (SurfEmb checkpoints, safetensors, or a folder of them such as the \
+                     shipped assets/members) or --simulated"
                 );
             }
             let paths = posemble::nets::weights::member_paths(&self.weights)?;
@@ -198,6 +198,10 @@ pub struct InferArgs {
     /// Depth refinement (§4.11) with the dataset's depth images.
     #[arg(long)]
     pub depth: bool,
+    /// Skip the query-model calibration (with GT crops it is a second, cheap pass through the networks on at most
+    /// 200 crops; the queries do not depend on refinement, so one run of a set is enough).
+    #[arg(long)]
+    pub no_query_calibration: bool,
     /// Skip the reports (BOP evaluation and calibration) even where the dataset has GT.
     #[arg(long)]
     pub no_eval: bool,
@@ -298,6 +302,10 @@ pub fn infer_run(a: &InferArgs, eval: bool) -> Result<InferOutput> {
         v["calibration"] = cal.0;
         v["calibration_files"] = cal.1;
         calibration = cal.2;
+        if cfg.detections == DetectionSource::GtCrops && !a.no_query_calibration {
+            v["query_calibration"] =
+                crate::query_cal::query_calibration(&mut engine, &models, &ds, &a.out, a.max_images)?;
+        }
     } else if eval && !a.no_eval {
         v["reports"] = json!("skipped: the dataset has no GT (scene_gt.json, targets)");
     }

@@ -22,6 +22,7 @@ use serde_json::{json, Value};
 use std::path::{Path, PathBuf};
 
 mod p3p;
+mod query_cal;
 mod train;
 
 #[derive(Parser)]
@@ -117,7 +118,8 @@ enum Cmd {
         cpu: bool,
     },
     /// The main job: synthesise a small scene from the shipped models, run a 10-member ensemble on it end to end
-    /// (SIMULATED unless --weights is given), evaluate (BOP AR, UCS per representation) and write a debug PNG.
+    /// (the shipped real members by default, --weights for others, --simulated for the simulation), evaluate (BOP AR
+    /// per member and of the mean, UCS per representation) and write a debug PNG.
     Demo(demo::DemoArgs),
     /// Run an ensemble over a BOP dataset: one BOP19 CSV per member and for the ensemble mean, a JSON line per
     /// image with every detection's member poses, mean and standard deviations, and (where the dataset has GT)
@@ -132,6 +134,8 @@ enum Cmd {
     Bench(bench::BenchArgs),
     /// Trains one SurfEmb member (query U-Net + key nets) on a BOP train_pbr set, on the CPU (burn).
     Train(train::TrainArgs),
+    /// The loss curves of several training runs (an ensemble's members) in one PNG, smoothed by a trailing mean.
+    LossPlot(train::LossPlotArgs),
     /// Writes N new SurfEmb members (He-normal convs, identity BN, SIREN init) of width w as
     /// DIR/member_NN.safetensors or, with --format ckpt, as SurfEmb Lightning checkpoints DIR/member_NN.ckpt.
     InitEnsemble(nets::InitEnsembleArgs),
@@ -293,6 +297,7 @@ fn run(cli: Cli) -> Result<Value> {
         Cmd::Debug(a) => infer::debug(&a),
         Cmd::Bench(a) => bench::bench(&a),
         Cmd::Train(a) => train::run(&a),
+        Cmd::LossPlot(a) => train::loss_plot(&a),
         Cmd::InitEnsemble(a) => nets::init_ensemble(&a),
         Cmd::Forward { weights, object_index, image, input, rotation_ensemble, out } => {
             nets::forward(&weights, object_index, image.as_deref(), input.as_deref(), rotation_ensemble, &out)

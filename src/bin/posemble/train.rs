@@ -164,3 +164,55 @@ pub fn run(a: &TrainArgs) -> Result<Value> {
     let summary = train(&ctx, &a.dataset, &models, &a.out, &cfg, a.resume, progress)?;
     Ok(json!({ "out": a.out, "config": cfg, "deviations": dev, "summary": summary }))
 }
+
+/// `loss-plot` arguments.
+#[derive(clap::Args, Clone, Debug)]
+pub struct LossPlotArgs {
+    /// Training run folders (each with the log.jsonl `posemble train` writes) or log.jsonl files.
+    #[arg(required = true)]
+    pub runs: Vec<PathBuf>,
+    /// Output PNG.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Trailing mean over this many logged steps (1: raw per-step losses).
+    #[arg(long, default_value_t = 50)]
+    pub smooth: usize,
+    /// Title (default: "N training runs").
+    #[arg(long)]
+    pub title: Option<String>,
+}
+
+/// `posemble loss-plot`: the loss curves of several training runs (the members of an ensemble) in one PNG, each
+/// labelled "seed S" from its config.json when it has one.
+pub fn loss_plot(a: &LossPlotArgs) -> Result<Value> {
+    use posemble::report::loss_plot::{plot_loss_curves, read_loss_log, LossSeries};
+    const MAX_RUNS: usize = 64;
+    posemble::engine::limits::check_range("runs", a.runs.len() as u64, 1, MAX_RUNS as u64)?;
+    let mut series: Vec<LossSeries> = Vec::new();
+    for run in &a.runs {
+        let (dir, log) =
+            if run.is_dir() { (run.clone(), run.join("log.jsonl")) } else { (run.with_file_name(""), run.clone()) };
+        let seed = std::fs::read_to_string(dir.join("config.json"))
+            .ok()
+            .and_then(|t| serde_json::from_str::<Value>(&t).ok())
+            .and_then(|v| v["seed"].as_u64());
+        let label = match seed {
+            Some(s) => format!("seed {s}"),
+            None => dir.file_name().map_or_else(|| log.display().to_string(), |n| n.to_string_lossy().into_owned()),
+        };
+        series.push(read_loss_log(&log, &label, a.smooth)?);
+    }
+    let title = a
+        .title
+        .clone()
+        .unwrap_or_else(|| format!("{} training runs (trailing mean of {} steps)", series.len(), a.smooth));
+    plot_loss_curves(&a.out, &title, &series)?;
+    let last: Vec<Value> = series
+        .iter()
+        .map(|s| {
+            json!({ "label": s.label, "steps": s.nce.len(), "nce_loss_final": s.nce.last().map(|p| p.1),
+                          "mask_loss_final": s.mask.last().map(|p| p.1) })
+        })
+        .collect();
+    Ok(json!({ "png": a.out, "smooth_steps": a.smooth, "runs": last }))
+}
