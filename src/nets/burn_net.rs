@@ -314,27 +314,8 @@ impl BurnMember {
     /// crops (no BatchNorm there, so grouping changes nothing). In [`BnMode::Train`] the running statistics move.
     pub fn forward(&mut self, x: Tensor<4>, objects: &[usize], mode: BnMode) -> Result<Tensor<4>> {
         check_query_input(&x, objects, self.decoders.len())?;
-        let b = objects.len();
         let skips = self.encoder(x, mode);
-        if objects.iter().all(|&o| o == objects[0]) {
-            return Ok(self.decoder(&skips, objects[0]));
-        }
-        let mut groups: BTreeMap<usize, Vec<i64>> = BTreeMap::new();
-        for (i, &o) in objects.iter().enumerate() {
-            groups.entry(o).or_default().push(i as i64);
-        }
-        let (mut outs, mut order) = (Vec::new(), Vec::new());
-        for (&o, idx) in &groups {
-            let sel = Tensor::<1, Int>::from_ints(idx.as_slice(), &self.device);
-            let sk = skips.clone().map(|s| s.select(0, sel.clone()));
-            outs.push(self.decoder(&sk, o));
-            order.extend_from_slice(idx);
-        }
-        let mut inverse = vec![0i64; b];
-        for (j, &i) in order.iter().enumerate() {
-            inverse[i as usize] = j as i64;
-        }
-        Ok(Tensor::cat(outs, 0).select(0, Tensor::<1, Int>::from_ints(inverse.as_slice(), &self.device)))
+        Ok(decode_per_object(&skips, objects, &self.device, |sk, o| self.decoder(sk, o)))
     }
 
     /// SIREN keys of object `obj` for normalised points `[n, 3]`: `[n, 12]`.
@@ -351,6 +332,35 @@ impl BurnMember {
         debug_assert_eq!(y.dims()[1], EMB_DIM);
         Ok(y)
     }
+}
+
+/// Runs `decode` once per object on that object's crops (the encoder's `skips` selected by crop) and puts the
+/// outputs back in crop order: one decoder call per object, not per crop. One object: no selection at all.
+pub(crate) fn decode_per_object(
+    skips: &[Tensor<4>; 5],
+    objects: &[usize],
+    device: &Device,
+    mut decode: impl FnMut(&[Tensor<4>; 5], usize) -> Tensor<4>,
+) -> Tensor<4> {
+    if objects.iter().all(|&o| o == objects[0]) {
+        return decode(skips, objects[0]);
+    }
+    let mut groups: BTreeMap<usize, Vec<i64>> = BTreeMap::new();
+    for (i, &o) in objects.iter().enumerate() {
+        groups.entry(o).or_default().push(i as i64);
+    }
+    let (mut outs, mut order) = (Vec::new(), Vec::new());
+    for (&o, idx) in &groups {
+        let sel = Tensor::<1, Int>::from_ints(idx.as_slice(), device);
+        let sk = skips.clone().map(|s| s.select(0, sel.clone()));
+        outs.push(decode(&sk, o));
+        order.extend_from_slice(idx);
+    }
+    let mut inverse = vec![0i64; objects.len()];
+    for (j, &i) in order.iter().enumerate() {
+        inverse[i as usize] = j as i64;
+    }
+    Tensor::cat(outs, 0).select(0, Tensor::<1, Int>::from_ints(inverse.as_slice(), device))
 }
 
 /// The query net's input checks (shared by [`BurnMember::forward`] and [`FoldedMember::forward`]).

@@ -14,8 +14,7 @@ use crate::{Error, Result};
 use burn::tensor::activation::relu;
 use burn::tensor::module::interpolate;
 use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
-use burn::tensor::{Device, Int, Tensor, TensorData};
-use std::collections::BTreeMap;
+use burn::tensor::{Device, Tensor, TensorData};
 
 /// A convolution with its weight reshaped (and, after a BatchNorm, folded) once.
 #[derive(Clone)]
@@ -131,27 +130,8 @@ impl FoldedMember {
     /// `objects[b]`: `[B, 13, H, W]`, as [`BurnMember::forward`] in eval mode gives it.
     pub fn forward(&self, x: Tensor<4>, objects: &[usize]) -> Result<Tensor<4>> {
         super::check_query_input(&x, objects, self.decoders.len())?;
-        let b = objects.len();
         let skips = self.encoder(x);
-        if objects.iter().all(|&o| o == objects[0]) {
-            return Ok(self.decoder(&skips, objects[0]));
-        }
-        let mut groups: BTreeMap<usize, Vec<i64>> = BTreeMap::new();
-        for (i, &o) in objects.iter().enumerate() {
-            groups.entry(o).or_default().push(i as i64);
-        }
-        let (mut outs, mut order) = (Vec::new(), Vec::new());
-        for (&o, idx) in &groups {
-            let sel = Tensor::<1, Int>::from_ints(idx.as_slice(), &self.device);
-            let sk = skips.clone().map(|s| s.select(0, sel.clone()));
-            outs.push(self.decoder(&sk, o));
-            order.extend_from_slice(idx);
-        }
-        let mut inverse = vec![0i64; b];
-        for (j, &i) in order.iter().enumerate() {
-            inverse[i as usize] = j as i64;
-        }
-        Ok(Tensor::cat(outs, 0).select(0, Tensor::<1, Int>::from_ints(inverse.as_slice(), &self.device)))
+        Ok(super::decode_per_object(&skips, objects, &self.device, |sk, o| self.decoder(sk, o)))
     }
 }
 
