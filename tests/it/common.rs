@@ -28,3 +28,20 @@ pub fn tmp_dir(test_name: &str) -> PathBuf {
     std::fs::create_dir_all(&d).expect("create temp dir");
     d
 }
+
+/// A 1-image synthetic BOP set written into a fresh temp dir: the 3 shipped T-LESS-like parts (3 objects), at
+/// 320×240 with LM-O's K halved, `seed` for every random choice (shared by the engine and query-calibration tests).
+pub fn tless_dataset_320x240(test_name: &str, seed: u64) -> PathBuf {
+    use posemble::synth::{synthesize, SynthConfig};
+    let dir = tmp_dir(test_name);
+    let models = posemble::io::models::ModelSet::load(asset("models/tless_like")).expect("models");
+    let mut cfg = SynthConfig { scenes: 1, images_per_scene: 1, seed, ..Default::default() };
+    cfg.scene.objects_per_image = (3, 3);
+    let k = cfg.scene.k;
+    cfg.scene.k = posemble::Intrinsics::new(k.fx * 0.5, k.fy * 0.5, (k.cx + 0.5) * 0.5 - 0.5, (k.cy + 0.5) * 0.5 - 0.5)
+        .expect("K");
+    cfg.scene.width = 320;
+    cfg.scene.height = 240;
+    synthesize(crate::gpu_shared::ctx(), crate::gpu_shared::renderer(), &models, &cfg, &dir, |_, _| {}).expect("synth");
+    dir
+}

@@ -9,7 +9,6 @@ use posemble::ensemble::{align_to, ContinuousMode};
 use posemble::geometry::rotation::geodesic_angle_rad;
 use posemble::io::bop::BopDataset;
 use posemble::io::models::ModelSet;
-use posemble::synth::{synthesize, SynthConfig};
 use posemble::{Intrinsics, Pose};
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
@@ -17,19 +16,7 @@ use std::sync::OnceLock;
 /// A 1-image synthetic dataset from the shipped T-LESS-like parts, 320×240, written once.
 fn dataset() -> &'static PathBuf {
     static D: OnceLock<PathBuf> = OnceLock::new();
-    D.get_or_init(|| {
-        let dir = common::tmp_dir("engine_dataset");
-        let models = ModelSet::load(common::asset("models/tless_like")).expect("models");
-        let mut cfg = SynthConfig { scenes: 1, images_per_scene: 1, seed: 11, ..Default::default() };
-        cfg.scene.objects_per_image = (3, 3);
-        let k = cfg.scene.k;
-        cfg.scene.k =
-            Intrinsics::new(k.fx * 0.5, k.fy * 0.5, (k.cx + 0.5) * 0.5 - 0.5, (k.cy + 0.5) * 0.5 - 0.5).expect("K");
-        cfg.scene.width = 320;
-        cfg.scene.height = 240;
-        synthesize(ctx(), crate::gpu_shared::renderer(), &models, &cfg, &dir, |_, _| {}).expect("synth");
-        dir
-    })
+    D.get_or_init(|| common::tless_dataset_320x240("engine_dataset", 11))
 }
 
 fn small_config(seed: u64) -> EngineConfig {

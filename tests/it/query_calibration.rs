@@ -10,8 +10,6 @@ use posemble::ensemble::{
 };
 use posemble::io::bop::BopDataset;
 use posemble::io::models::ModelSet;
-use posemble::synth::{synthesize, SynthConfig};
-use posemble::Intrinsics;
 use std::path::PathBuf;
 use std::sync::OnceLock;
 
@@ -141,19 +139,7 @@ fn bad_input_is_an_error_naming_the_field() {
 /// A 1-image synthetic BOP set (3 T-LESS-like parts, 320×240), written once.
 fn dataset() -> &'static PathBuf {
     static D: OnceLock<PathBuf> = OnceLock::new();
-    D.get_or_init(|| {
-        let dir = common::tmp_dir("querycal_dataset");
-        let models = ModelSet::load(common::asset("models/tless_like")).expect("models");
-        let mut cfg = SynthConfig { scenes: 1, images_per_scene: 1, seed: 23, ..Default::default() };
-        cfg.scene.objects_per_image = (3, 3);
-        let k = cfg.scene.k;
-        cfg.scene.k =
-            Intrinsics::new(k.fx * 0.5, k.fy * 0.5, (k.cx + 0.5) * 0.5 - 0.5, (k.cy + 0.5) * 0.5 - 0.5).expect("K");
-        cfg.scene.width = 320;
-        cfg.scene.height = 240;
-        synthesize(ctx(), crate::gpu_shared::renderer(), &models, &cfg, &dir, |_, _| {}).expect("synth");
-        dir
-    })
+    D.get_or_init(|| common::tless_dataset_320x240("querycal_dataset", 23))
 }
 
 fn sim_engine(models: &ModelSet, members: usize, sigma: f64, outliers: f64) -> Engine<'static> {
