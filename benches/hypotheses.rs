@@ -116,7 +116,7 @@ fn bench_score(c: &mut Criterion) {
         .iter()
         .map(|p| {
             let row = |i: usize| [p.r[(i, 0)] as f32, p.r[(i, 1)] as f32, p.r[(i, 2)] as f32, p.t_mm[i] as f32];
-            GpuHyp { rt: [row(0), row(1), row(2)], status: 0, n_solutions: 1, _pad: [0; 2] }
+            GpuHyp { rt: [row(0), row(1), row(2)], status: 0, n_solutions: 1, _pad0: 0, _pad1: 0 }
         })
         .collect();
     batch.hyps.write(ctx, 0, &hyps).expect("write");

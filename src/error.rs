@@ -2,8 +2,10 @@
 
 use std::path::{Path, PathBuf};
 
-/// Everything the library can fail with. User input never panics; it ends up here.
+/// Everything the library can fail with. User input never panics; it ends up here. Non-exhaustive, so that a new
+/// variant is not a breaking change: code outside the crate that matches on it keeps a wildcard arm.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum Error {
     /// Reading or writing a file failed.
     #[error("{}: {source}", path.display())]

@@ -75,6 +75,8 @@ pub mod report;
 pub mod rng;
 pub mod synth;
 pub mod train;
+#[doc(hidden)]
+pub mod twins;
 
 pub use engine::{Detection, Engine, EngineConfig, MemberSource, SimulatedEnsemble};
 pub use error::{Error, Result};

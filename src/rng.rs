@@ -1,5 +1,5 @@
 //! Counter-based random numbers: every draw is a pure function of (seed, stream, counter), so a kernel and its CPU
-//! reference draw the same numbers in any order. The WGSL twin lives in `shaders/common/rng.wgsl`.
+//! reference draw the same numbers in any order. The WGSL twin lives in `src/rng.wgsl`.
 
 /// Chris Wellons' `lowbias32` integer hash (bias ≈ 0.17): one round of mixing.
 #[inline]

@@ -1,5 +1,5 @@
 //! The benchmark harness behind `posemble bench`: measures the device's peaks (FMA throughput and copy
-//! bandwidth, shaders/bench/peak.wgsl), then each pipeline stage for N members — networks, correspondence (log Z),
+//! bandwidth, src/bench/peak.wgsl), then each pipeline stage for N members — networks, correspondence (log Z),
 //! sampling, P3P, scoring, refinement, ensemble statistics, the whole pipeline per detection — and sets every
 //! measured time against its floor: max(FLOPs / peak FLOP/s, bytes / peak B/s), FLOPs and bytes counted from the
 //! stage's sizes (formulas in [`floors`]). The networks run on both backends: WGSL rows against the device's
@@ -7,8 +7,10 @@
 //! the issue-13 goal row (10 members, one 224² crop, w = 1, within 3× of that floor) in the full run.
 
 pub mod cpu_nets;
+pub mod pipeline;
 
-use crate::engine::{Detection, Engine, EngineConfig, MemberSource, SimulatedEnsemble};
+use crate::engine::Detection;
+use crate::gpu::launch::{Bind, Groups};
 use crate::gpu::pipeline::Binding;
 use crate::gpu::split::workgroup_grid;
 use crate::gpu::{GpuBuffer, GpuContext};
@@ -23,7 +25,13 @@ use std::time::Instant;
 struct PeakParams {
     len: u32,
     iters: u32,
-    _pad: [u32; 2],
+    _pad0: u32,
+    _pad1: u32,
+}
+
+/// The Rust twin of peak.wgsl's uniform.
+pub(crate) fn gpu_twins() -> Vec<crate::gpu::layout::TwinLayout> {
+    vec![crate::gpu::layout::gpu_twin!(PeakParams, "bench/peak.wgsl", "Params", [len, iters, _pad0, _pad1])]
 }
 
 /// FLOP per thread and round of `fma_chain` (two vec4 fmas).
@@ -54,8 +62,9 @@ pub fn peak_gpu(
     let groups = (src.len() as u32).div_ceil(64);
     let grid = workgroup_grid(groups, &ctx.work_limits);
     let k = peak_kernel(ctx, if copy { "copy" } else { "fma_chain" });
-    let p = PeakParams { len: src.len() as u32, iters, _pad: [0; 2] };
-    crate::gpu::launch::dispatch(ctx, &k, "bench peak", &[&src.buffer, &dst.buffer], bytemuck::bytes_of(&p), grid)?;
+    let p = PeakParams { len: src.len() as u32, iters, _pad0: 0, _pad1: 0 };
+    let bufs = [Bind::whole(&src.buffer), Bind::whole(&dst.buffer)];
+    crate::gpu::launch::dispatch(ctx, &k, "bench peak", &bufs, &p, Groups::Xy(grid.0, grid.1))?;
     ctx.wait()
 }
 
@@ -131,6 +140,8 @@ pub struct BenchConfig {
     pub key_points: usize,
     /// Members of the goal row (10 in the full run; 0 skips it): one 224² crop at w = 1 on the CPU backend.
     pub goal_members: usize,
+    /// Detections per image B of the transfer rows (each N runs every B).
+    pub detections: Vec<usize>,
     /// Seed.
     pub seed: u64,
 }
@@ -161,6 +172,12 @@ impl BenchConfig {
         if self.goal_members > 0 {
             limits::check_members("bench goal members", self.goal_members)?;
         }
+        if self.detections.is_empty() || self.detections.len() > MAX_BENCH_MEMBER_COUNTS {
+            return Err(Error::invalid("bench detections", format!("{} counts: need 1..=16", self.detections.len())));
+        }
+        for &b in &self.detections {
+            limits::check_detections("bench detections per image", b)?;
+        }
         limits::check_hypotheses("bench hypotheses (n_hyp)", self.n_hyp)
     }
 
@@ -176,6 +193,7 @@ impl BenchConfig {
             cpu_nets: true,
             key_points: 5000,
             goal_members: 10,
+            detections: vec![1, 4, 16],
             seed: 0,
         }
     }
@@ -192,6 +210,7 @@ impl BenchConfig {
             cpu_nets: true,
             key_points: 1000,
             goal_members: 0,
+            detections: vec![1, 4],
             seed: 0,
         }
     }
@@ -236,6 +255,8 @@ pub struct BenchReport {
     pub rows: Vec<StageRow>,
     /// The CPU backend's SGEMM rate and goal row (None without `cpu_nets`).
     pub cpu: Option<cpu_nets::CpuReport>,
+    /// Per N and B: one image's submissions, readbacks, bytes and times.
+    pub transfers: Vec<pipeline::TransferRow>,
 }
 
 /// FLOP and byte counts of each stage (the floors' numerators).
@@ -261,7 +282,15 @@ pub mod floors {
     }
 }
 
-fn row(stage: &str, members: usize, seconds: f64, work: f64, unit: &str, fb: (f64, f64), peaks: &Peaks) -> StageRow {
+pub(crate) fn row(
+    stage: &str,
+    members: usize,
+    seconds: f64,
+    work: f64,
+    unit: &str,
+    fb: (f64, f64),
+    peaks: &Peaks,
+) -> StageRow {
     let floor = if fb.0 > 0.0 || fb.1 > 0.0 {
         Some((fb.0 / (peaks.gflops * 1e9)).max(fb.1 / (peaks.gbytes_per_s * 1e9)))
     } else {
@@ -336,6 +365,7 @@ pub fn run_bench(
     let renderer = Renderer::new(ctx)?;
     let (rgb, k, det) = scene(ctx, &renderer, models)?;
     let mut rows = Vec::new();
+    let mut transfers = Vec::new();
     let cpu = if cfg.nets && cfg.cpu_nets {
         log("cpu sgemm");
         let reps = if cfg.goal_members > 0 { 10 } else { 3 };
@@ -356,31 +386,7 @@ pub fn run_bench(
             nets_rows(ctx, cfg, &weights[..n], &peaks, cpu.as_ref().map(|c| &c.sgemm), &mut rows)?;
         }
         log(&format!("pipeline N={n}"));
-        let mut ec = EngineConfig::default();
-        ec.crop.res_px = cfg.res_px;
-        ec.surface_samples = cfg.surface_samples;
-        ec.estimator.n_hyp = cfg.n_hyp;
-        ec.estimator.refine_logz_samples = cfg.surface_samples.min(4096);
-        ec.seed = cfg.seed;
-        let sim = SimulatedEnsemble { members: n, seed: cfg.seed, ..Default::default() };
-        let engine = Engine::new(ctx, models, MemberSource::Simulated(sim), ec)?;
-        engine.estimate(&rgb, &k, &[det], None)?;
-        let r = engine.estimate_frame(1, &rgb, &k, &[det], None)?;
-        let t = r.timings;
-        let grid = (cfg.res_px as f64 / ec.estimator.down_sample as f64).floor();
-        let (cells, m, h, nf) = (grid * grid, cfg.surface_samples as f64, cfg.n_hyp as f64, n as f64);
-        let scored: usize = r.detections[0].members.iter().map(|e| e.counts.scored).sum();
-        let fl = floors::logz(cells * nf, m);
-        rows.push(row("correspondence (log Z)", n, t.logz_s, cells * m * nf / 1e6, "M cell·samples/s", fl, &peaks));
-        let fs = floors::sample(h * nf, m);
-        rows.push(row("sampling", n, t.sample_s, h * nf / 1e3, "k sets/s", fs, &peaks));
-        rows.push(row("P3P + pruning", n, t.p3p_s, h * nf / 1e6, "M solves/s", floors::p3p(h * nf), &peaks));
-        let fsc = floors::score(scored as f64, m);
-        rows.push(row("scoring", n, t.score_s, scored as f64 / 1e3, "k hypotheses/s", fsc, &peaks));
-        rows.push(row("refinement (BFGS)", n, t.refine_s, nf, "members/s", (0.0, 0.0), &peaks));
-        rows.push(row("ensemble statistics", n, t.stats_s, 1.0, "detections/s", (0.0, 0.0), &peaks));
-        let all = (fl.0 + fs.0 + floors::p3p(h * nf).0 + fsc.0, fl.1 + fs.1 + floors::p3p(h * nf).1 + fsc.1);
-        rows.push(row("whole pipeline (per detection)", n, t.total_s, 1.0, "detections/s", all, &peaks));
+        pipeline::pipeline_rows(ctx, models, cfg, &peaks, (&rgb, &k, &det), n, &mut rows, &mut transfers)?;
     }
     let mut cpu = cpu;
     if let Some(c) = cpu.as_mut().filter(|_| cfg.goal_members > 0) {
@@ -389,7 +395,7 @@ pub fn run_bench(
         rows.push(cpu_row("nets forward 224² cpu (goal)", g.members, g.seconds, g.flops, &c.sgemm));
         c.goal = Some(g);
     }
-    Ok(BenchReport { adapter: ctx.info.name.clone(), peaks, config: cfg.clone(), rows, cpu })
+    Ok(BenchReport { adapter: ctx.info.name.clone(), peaks, config: cfg.clone(), rows, cpu, transfers })
 }
 
 /// The network rows for the members `weights`: the forward of one `nets_res_px`² crop and the keys of
@@ -473,6 +479,8 @@ impl BenchReport {
                 r.ratio_to_floor.map_or("-".into(), |x| format!("{x:.1}")),
             );
         }
+        s += "per image (N members, B detections; the normal path, one hypothesis batch per image):\n";
+        s += &pipeline::transfer_table(&self.transfers);
         if let Some(g) = self.cpu.as_ref().and_then(|c| c.goal.as_ref()) {
             s += &format!(
                 "goal: {}-member forward of one {}² crop at w = {} on the CPU backend: {:.2} s (runs {:?} s) vs \

@@ -20,6 +20,16 @@ pub enum SelectMode {
     RandomBranch,
 }
 
+impl SelectMode {
+    /// The kernels' code (`Item.mode`).
+    pub(crate) fn code(self) -> u32 {
+        match self {
+            SelectMode::FourthPoint => 0,
+            SelectMode::RandomBranch => 1,
+        }
+    }
+}
+
 /// One (member, detection) item: its grid, its object's keys and surface samples, and sampling settings.
 #[derive(Clone, Copy, Debug)]
 pub struct BatchItem<'a> {
@@ -92,18 +102,61 @@ impl BatchItem<'_> {
     }
 }
 
-/// The GPU item record (see `struct Item` in the WGSL files).
+/// The GPU item record (`struct Item` in src/correspondence/batch.wgsl; same names, same offsets).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
 pub struct GpuItem {
-    /// key_off, m, cell_off, side, hyp_off, n_hyp, mode, pad.
-    pub u: [u32; 8],
+    /// First key (in keys of 12 f32) of the item's object and member.
+    pub key_off: u32,
+    /// Surface samples m.
+    pub m: u32,
+    /// First surface point / normal of the item's object.
+    pub point_off: u32,
+    /// First cell of the item's grid.
+    pub cell_off: u32,
+    /// Cells per side.
+    pub side: u32,
+    /// First hypothesis.
+    pub hyp_off: u32,
+    /// Hypotheses.
+    pub n_hyp: u32,
+    /// 0 fourth point, 1 random branch.
+    pub mode: u32,
+    /// First f32 of the item's network output (mask plane, then res²×12 queries) in the outputs buffer.
+    pub out_off: u32,
+    /// Crop side of that output, px.
+    pub res: u32,
+    /// Pooling factor from the output to the grid (SurfEmb: 3; 1 for per-pixel cells).
+    pub scale: u32,
+    /// Padding.
+    pub _pad0: u32,
     /// fx_s, fy_s, cx_s, cy_s.
     pub k: [f32; 4],
     /// RNG key.
     pub rng_key: [u32; 4],
     /// diameter_mm, alpha, dist_2d_min, pad.
-    pub dasp: [f32; 4],
+    pub diameter_alpha_spread: [f32; 4],
+}
+
+/// The uniform block of every batch kernel (`struct BatchParams` in src/correspondence/batch.wgsl).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct BatchParams {
+    /// Items in the batch.
+    pub n_items: u32,
+    /// Workgroups along x of a linearised grid.
+    pub groups_x: u32,
+    /// Must be 0: P3P's compensated arithmetic reads it so the compiler cannot fold it.
+    pub opaque_zero: u32,
+    /// Padding.
+    pub _pad0: u32,
+}
+
+impl BatchParams {
+    /// Params for `n_items` items and `groups_x` workgroups along x.
+    pub fn new(n_items: usize, groups_x: u32) -> Self {
+        BatchParams { n_items: n_items as u32, groups_x, opaque_zero: 0, _pad0: 0 }
+    }
 }
 
 /// One hypothesis as the kernels write it.
@@ -117,7 +170,9 @@ pub struct GpuHyp {
     /// P3P solutions found.
     pub n_solutions: u32,
     /// Padding.
-    pub _pad: [u32; 2],
+    pub _pad0: u32,
+    /// Padding.
+    pub _pad1: u32,
 }
 
 /// The uploaded batch and the buffers its stages write.
@@ -128,12 +183,12 @@ pub struct GpuBatch {
     pub item_records: Vec<GpuItem>,
     /// All grids' cells.
     pub cells: GpuBuffer<super::CellTerms>,
-    /// All keys (12 f32 each).
-    pub keys: GpuBuffer<f32>,
+    /// All keys (12 f32 each): the batch's own upload, or a [`super::SurfaceSet`]'s.
+    pub keys: wgpu::Buffer,
     /// All surface points (x, y, z, 0).
-    pub points: GpuBuffer<[f32; 4]>,
+    pub points: wgpu::Buffer,
     /// All normals (x, y, z, 0).
-    pub normals: GpuBuffer<[f32; 4]>,
+    pub normals: wgpu::Buffer,
     /// Per cell (log Z, log A) — written by `logz`.
     pub logz: GpuBuffer<[f32; 2]>,
     /// Per cell inclusive CDF of the cell weights — written by `sample`.
@@ -162,22 +217,18 @@ impl GpuBatch {
             it.validate(i)?;
             let k = &it.grid.k_s;
             recs.push(GpuItem {
-                u: [
-                    points.len() as u32,
-                    it.m() as u32,
-                    cells.len() as u32,
-                    it.grid.side as u32,
-                    n_hyp_total as u32,
-                    it.n_hyp as u32,
-                    match it.mode {
-                        SelectMode::FourthPoint => 0,
-                        SelectMode::RandomBranch => 1,
-                    },
-                    0,
-                ],
+                key_off: points.len() as u32,
+                m: it.m() as u32,
+                point_off: points.len() as u32,
+                cell_off: cells.len() as u32,
+                side: it.grid.side as u32,
+                hyp_off: n_hyp_total as u32,
+                n_hyp: it.n_hyp as u32,
+                mode: it.mode.code(),
                 k: [k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32],
                 rng_key: it.rng_key,
-                dasp: [it.diameter_mm as f32, it.alpha as f32, it.dist_2d_min as f32, 0.0],
+                diameter_alpha_spread: [it.diameter_mm as f32, it.alpha as f32, it.dist_2d_min as f32, 0.0],
+                ..Default::default()
             });
             keys.extend_from_slice(it.keys);
             points.extend(it.points_mm.iter().map(|p| [p[0], p[1], p[2], 0.0]));
@@ -187,15 +238,33 @@ impl GpuBatch {
             max_hyp = max_hyp.max(it.n_hyp);
             max_cells = max_cells.max(it.grid.cells.len());
         }
+        let surfaces = (
+            GpuBuffer::from_slice(ctx, "batch keys", &keys)?.buffer,
+            GpuBuffer::from_slice(ctx, "batch points", &points)?.buffer,
+            GpuBuffer::from_slice(ctx, "batch normals", &normals)?.buffer,
+        );
+        Self::with_cells(ctx, recs, GpuBuffer::from_slice(ctx, "batch cells", &cells)?, surfaces, max_hyp, max_cells)
+    }
+
+    /// The batch around uploaded (or pooled-into) `cells`, with its output buffers poisoned.
+    pub(crate) fn with_cells(
+        ctx: &GpuContext,
+        recs: Vec<GpuItem>,
+        cells: GpuBuffer<super::CellTerms>,
+        (keys, points, normals): (wgpu::Buffer, wgpu::Buffer, wgpu::Buffer),
+        max_hyp: usize,
+        max_cells: usize,
+    ) -> Result<GpuBatch> {
         let n_cells = cells.len();
+        let n_hyp_total: usize = recs.iter().map(|r| r.n_hyp as usize).sum();
         let nan = f32::NAN;
         Ok(GpuBatch {
             items: GpuBuffer::from_slice(ctx, "batch items", &recs)?,
             item_records: recs,
-            cells: GpuBuffer::from_slice(ctx, "batch cells", &cells)?,
-            keys: GpuBuffer::from_slice(ctx, "batch keys", &keys)?,
-            points: GpuBuffer::from_slice(ctx, "batch points", &points)?,
-            normals: GpuBuffer::from_slice(ctx, "batch normals", &normals)?,
+            cells,
+            keys,
+            points,
+            normals,
             logz: GpuBuffer::filled(ctx, "batch log Z", n_cells, [nan; 2])?,
             cdf: GpuBuffer::filled(ctx, "batch cell cdf", n_cells, nan)?,
             draws: GpuBuffer::filled(ctx, "batch draws", n_hyp_total * 4, [0xdead_beef; 2])?,
@@ -224,12 +293,12 @@ impl GpuBatch {
     /// The hypothesis range of item `i` in the per-hypothesis buffers.
     pub fn hyp_range(&self, i: usize) -> std::ops::Range<usize> {
         let r = &self.item_records[i];
-        r.u[4] as usize..(r.u[4] + r.u[5]) as usize
+        r.hyp_off as usize..(r.hyp_off + r.n_hyp) as usize
     }
 
     /// The cell range of item `i`.
     pub fn cell_range(&self, i: usize) -> std::ops::Range<usize> {
         let r = &self.item_records[i];
-        r.u[2] as usize..(r.u[2] + r.u[3] * r.u[3]) as usize
+        r.cell_off as usize..(r.cell_off + r.side * r.side) as usize
     }
 }

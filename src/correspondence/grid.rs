@@ -30,7 +30,7 @@ pub struct CellTerms {
     /// P_mask(u) = σ(mean logit), the sampling weight's mask factor.
     pub p_mask: f32,
     /// Padding (0).
-    pub _pad: f32,
+    pub _pad0: f32,
 }
 
 /// The down-sampled grid of one member and crop.

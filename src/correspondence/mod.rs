@@ -13,11 +13,51 @@ pub mod batch;
 pub mod cpu;
 pub mod grid;
 pub mod logz;
+pub mod pool;
 pub mod sample;
 pub mod simulated;
+pub mod surfaces;
 
 pub use batch::{BatchItem, GpuBatch, SelectMode};
 pub use grid::{downsample, CellTerms, Grid, NetOutput};
+pub use pool::{PooledItem, OUTPUT_FLOATS_PER_PX};
+pub use surfaces::{SurfaceInput, SurfaceSet};
+
+/// The Rust twins of the batch kernels' WGSL structs (tests/it/wgsl_layout.rs checks them against naga).
+pub(crate) fn gpu_twins() -> Vec<crate::gpu::layout::TwinLayout> {
+    use crate::gpu::layout::gpu_twin;
+    use batch::{BatchParams, GpuHyp, GpuItem};
+    use sample::RngCheckParams;
+    let b = "correspondence/batch.wgsl";
+    vec![
+        gpu_twin!(
+            GpuItem,
+            b,
+            "Item",
+            [
+                key_off,
+                m,
+                point_off,
+                cell_off,
+                side,
+                hyp_off,
+                n_hyp,
+                mode,
+                out_off,
+                res,
+                scale,
+                _pad0,
+                k,
+                rng_key,
+                diameter_alpha_spread
+            ]
+        ),
+        gpu_twin!(CellTerms, b, "Cell", [q, l_plus, l_minus, p_mask, _pad0]),
+        gpu_twin!(GpuHyp, b, "Hyp", [rt, status, n_solutions, _pad0, _pad1]),
+        gpu_twin!(BatchParams, b, "BatchParams", [n_items, groups_x, opaque_zero, _pad0]),
+        gpu_twin!(RngCheckParams, "rng_check.wgsl", "Params", [key, first, n, groups_x, _pad]),
+    ]
+}
 
 /// Dimension of queries and keys (SurfEmb's emb_dim).
 pub const EMB_DIM: usize = 12;

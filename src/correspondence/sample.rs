@@ -1,44 +1,69 @@
-//! GPU sampling of 4-point correspondence sets (shaders/correspondence/sample.wgsl): per item the CDF over cells
-//! of Σ_j W(u, j)^α, then per draw d = 4h + k a cell (uniform u32_at(2d)) and a surface sample within it from
-//! W(u, ·)^α (uniform u32_at(2d + 1)) of the item's `CounterRng` stream, which [`super::cpu::sample_cpu`] replays.
+//! GPU sampling of 4-point correspondence sets (sample.wgsl): per item the CDF over cells of Σ_j W(u, j)^α, then
+//! per draw d = 4h + k a cell (uniform u32_at(2d)) and a surface sample within it from W(u, ·)^α (uniform
+//! u32_at(2d + 1)) of the item's `CounterRng` stream, which [`super::cpu::sample_cpu`] replays.
 
+use super::batch::BatchParams;
 use super::GpuBatch;
-use crate::gpu::launch::dispatch;
+use crate::gpu::launch::{self, Bind, Groups};
 use crate::gpu::pipeline::Binding;
 use crate::gpu::GpuContext;
-use crate::{Error, Result};
+use crate::Result;
+
+/// Draws one workgroup of `draw` makes (64 invocations × 4; `DRAWS_PER_INVOCATION` in sample.wgsl).
+pub const DRAWS_PER_GROUP: usize = 256;
 
 fn bindings() -> [Binding; 7] {
     use Binding::*;
     [StorageRead, StorageRead, StorageRead, StorageRead, StorageReadWrite, StorageReadWrite, Uniform]
 }
 
-/// Writes `batch.cdf` and `batch.draws` (needs `batch.logz`).
-pub fn sample_gpu(ctx: &GpuContext, batch: &GpuBatch) -> Result<()> {
+/// Records the kernels that write `batch.cdf` and `batch.draws` (after `batch.logz`) into `encoder`.
+pub fn record_sample(ctx: &GpuContext, encoder: &mut wgpu::CommandEncoder, batch: &GpuBatch) -> Result<()> {
     let src = crate::gpu::shaders::CORRESPONDENCE_SAMPLE;
     let cdf_k = ctx.pipelines.kernel(&ctx.device, "correspondence/sample cell_cdf", src, "cell_cdf", &bindings());
     let draw_k = ctx.pipelines.kernel(&ctx.device, "correspondence/sample draw", src, "draw", &bindings());
     let b = &batch;
-    let bufs = [&b.items.buffer, &b.cells.buffer, &b.keys.buffer, &b.logz.buffer, &b.cdf.buffer, &b.draws.buffer];
-    let lim = ctx.work_limits.max_workgroups_per_dim;
-    let gx = (4 * batch.max_hyp).div_ceil(64).max(1) as u32;
+    let bufs = [
+        Bind::whole(&b.items.buffer),
+        Bind::whole(&b.cells.buffer),
+        Bind::whole(&b.keys),
+        Bind::whole(&b.logz.buffer),
+        Bind::whole(&b.cdf.buffer),
+        Bind::whole(&b.draws.buffer),
+    ];
+    let gx = (4 * batch.max_hyp).div_ceil(DRAWS_PER_GROUP).max(1) as u32;
     let gy = batch.len() as u32;
-    if gx > lim || gy > lim {
-        return Err(Error::invalid("sampling batch", format!("{gx}×{gy} workgroups exceed {lim} per dimension")));
-    }
-    let params = [batch.len() as u32, gx, 0, 0];
-    dispatch(ctx, &cdf_k, "correspondence cell cdf", &bufs, bytemuck::cast_slice(&params), (gy, 1))?;
+    let params = BatchParams::new(batch.len(), gx);
+    launch::record(ctx, encoder, &cdf_k, "correspondence cell cdf", &bufs, &params, Groups::Xy(gy, 1))?;
     if batch.max_hyp == 0 {
         return Ok(());
     }
-    dispatch(ctx, &draw_k, "correspondence draw", &bufs, bytemuck::cast_slice(&params), (gx, gy))
+    launch::record(ctx, encoder, &draw_k, "correspondence draw", &bufs, &params, Groups::Xy(gx, gy))
 }
 
-/// Draws `first..first + n` of the stream with key `key` from shaders/common/rng.wgsl: (u32, uniform f32) per
+/// Writes `batch.cdf` and `batch.draws` (needs `batch.logz`; one submission).
+pub fn sample_gpu(ctx: &GpuContext, batch: &GpuBatch) -> Result<()> {
+    let mut enc = launch::encoder(ctx, "correspondence sampling");
+    record_sample(ctx, &mut enc, batch)?;
+    launch::submit(ctx, "correspondence sampling", enc)
+}
+
+/// The uniform of src/rng_check.wgsl.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+pub(crate) struct RngCheckParams {
+    pub(crate) key: [u32; 4],
+    pub(crate) first: u32,
+    pub(crate) n: u32,
+    pub(crate) groups_x: u32,
+    pub(crate) _pad: u32,
+}
+
+/// Draws `first..first + n` of the stream with key `key` from src/rng.wgsl: (u32, uniform f32) per
 /// draw. Tests hold them against `CounterRng::u32_at` and `next_f32`.
 pub fn rng_check_gpu(ctx: &GpuContext, key: [u32; 4], first: u32, n: usize) -> Result<(Vec<u32>, Vec<f32>)> {
     use crate::gpu::GpuBuffer;
-    let src = crate::gpu::shaders::COMMON_RNG_CHECK;
+    let src = crate::gpu::shaders::RNG_CHECK;
     let k = ctx.pipelines.kernel(
         &ctx.device,
         "common/rng_check",
@@ -49,7 +74,8 @@ pub fn rng_check_gpu(ctx: &GpuContext, key: [u32; 4], first: u32, n: usize) -> R
     let out_u = GpuBuffer::filled(ctx, "rng check u32", n, 0xdead_beefu32)?;
     let out_f = GpuBuffer::filled(ctx, "rng check f32", n, f32::NAN)?;
     let (gx, gy) = crate::gpu::split::workgroup_grid((n as u32).div_ceil(64), &ctx.work_limits);
-    let params = [key[0], key[1], key[2], key[3], first, n as u32, gx, 0];
-    dispatch(ctx, &k, "rng check", &[&out_u.buffer, &out_f.buffer], bytemuck::cast_slice(&params), (gx, gy))?;
+    let params = RngCheckParams { key, first, n: n as u32, groups_x: gx, _pad: 0 };
+    let bufs = [Bind::whole(&out_u.buffer), Bind::whole(&out_f.buffer)];
+    launch::dispatch(ctx, &k, "rng check", &bufs, &params, Groups::Xy(gx, gy))?;
     Ok((out_u.read(ctx)?, out_f.read(ctx)?))
 }

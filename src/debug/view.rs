@@ -226,7 +226,7 @@ pub fn render_view(gpu: &GpuContext, view: &DebugView, width: u32, height: u32) 
                 wgpu::Extent3d { width, height, depth_or_array_layers: 1 },
             );
         }
-        gpu.queue.submit(cmds.into_iter().chain([enc.finish()]));
+        gpu.submit(cmds.into_iter().chain([enc.finish()]));
     }
     let raw: Vec<u8> = crate::gpu::buffer::map_read(gpu, &download, "debug view")?;
     let mut rgba = Vec::with_capacity((width * height) as usize);

@@ -4,10 +4,12 @@
 use super::{
     normalised_points, Detection, DetectionDebug, DetectionResult, Engine, ImageResult, MemberSource, StageTimings,
 };
+use crate::correspondence::pool::pack_outputs;
 use crate::correspondence::simulated::{simulate_net_output, SimulatedConfig};
 use crate::correspondence::{NetOutput, EMB_DIM};
 use crate::ensemble::{ensemble_stats, MemberPose};
 use crate::geometry::crop::SquareCrop;
+use crate::gpu::GpuBuffer;
 use crate::gpu::GpuContext;
 use crate::hypotheses::{self, DetectionInput, KeyFn, MemberModel, ObjectModel};
 use crate::io::bop::DepthImage;
@@ -79,6 +81,7 @@ impl Engine<'_> {
         depth: Option<&DepthImage>,
     ) -> Result<ImageResult> {
         let t_all = Instant::now();
+        let counters_before = self.ctx.counters();
         k.validate()?;
         let (w, h) = image.dimensions();
         if let Some(d) = depth {
@@ -221,26 +224,30 @@ impl Engine<'_> {
         }
         timings.members_s = t.elapsed().as_secs_f64();
 
-        // Stage 3: hypotheses per object, all its detections × members in one batch.
-        let mut by_object: BTreeMap<u32, Vec<usize>> = BTreeMap::new();
-        for &i in &runnable {
-            by_object.entry(detections[i].obj_id).or_default().push(i);
-        }
+        // Stage 3: hypotheses for every detection × member of the image in one batch: the outputs uploaded once,
+        // the surfaces bound from the engine's set.
         let mut est_cfg = self.config.estimator;
         est_cfg.keep_hypotheses = self.config.keep_debug;
         // The sensor's validity mask (depth > 0), once per image, when depth refinement will use it.
         let depth_valid: Option<Vec<f32>> = depth
             .filter(|_| est_cfg.depth_refine)
             .map(|d| d.depth_mm.iter().map(|&z| if z > 0.0 { 1.0 } else { 0.0 }).collect());
-        for (obj_id, dets) in &by_object {
-            let obj = &self.objects[obj_id];
-            let object = ObjectModel {
-                points_mm: &obj.points_mm,
-                normals: &obj.normals,
-                diameter_mm: obj.diameter_mm,
-                mesh: &obj.mesh,
-            };
-            let net_key_fns: Vec<NetKeyFn> = match &self.source {
+        // Depth crops (sensor depth and its validity, warped like the image) when depth refinement is on.
+        let depth_crops: Vec<Option<(Vec<f32>, Vec<f32>)>> = runnable
+            .iter()
+            .map(|&i| match (depth, &depth_valid) {
+                (Some(d), Some(valid)) => {
+                    let c = results[i].crop.expect("cropped");
+                    Ok(Some((c.resample_f32(&d.depth_mm, w, h, 1)?, c.resample_f32(valid, w, h, 1)?)))
+                }
+                _ => Ok(None),
+            })
+            .collect::<Result<_>>()?;
+        let object_order: BTreeMap<u32, usize> = self.objects.keys().enumerate().map(|(i, &id)| (id, i)).collect();
+        let net_key_fns: Vec<Vec<NetKeyFn>> = self
+            .objects
+            .iter()
+            .map(|(obj_id, obj)| match &self.source {
                 MemberSource::Networks { ensemble, object_index, .. } => (0..n_members)
                     .map(|m| NetKeyFn {
                         ctx: self.ctx,
@@ -252,52 +259,62 @@ impl Engine<'_> {
                     })
                     .collect(),
                 MemberSource::Simulated(_) => Vec::new(),
-            };
-            let members: Vec<MemberModel> = (0..n_members)
-                .map(|m| MemberModel {
-                    keys: &obj.keys[m],
-                    key_fn: match &self.source {
-                        MemberSource::Networks { .. } => &net_key_fns[m] as &dyn KeyFn,
-                        MemberSource::Simulated(_) => &obj.fourier[m] as &dyn KeyFn,
-                    },
-                })
-                .collect();
-            let inputs: Vec<DetectionInput> = dets
-                .iter()
-                .map(|&i| DetectionInput {
-                    detection_id: det_ids[i],
-                    k_crop: results[i].crop.expect("cropped").k_crop,
-                    outputs: outputs[i]
-                        .iter()
-                        .map(|(q, l)| NetOutput { res_px: res, queries: q, mask_logits: l })
-                        .collect(),
-                })
-                .collect();
-            // Depth crops (sensor depth and its validity, warped like the image) when depth refinement is on.
-            let depth_crops: Vec<(Vec<f32>, Vec<f32>)> = match (depth, &depth_valid) {
-                (Some(d), Some(valid)) => dets
-                    .iter()
-                    .map(|&i| {
-                        let c = results[i].crop.expect("cropped");
-                        Ok((c.resample_f32(&d.depth_mm, w, h, 1)?, c.resample_f32(valid, w, h, 1)?))
+            })
+            .collect();
+        let image_objects: Vec<hypotheses::ImageObject> = self
+            .objects
+            .values()
+            .zip(&net_key_fns)
+            .map(|(obj, key_fns)| hypotheses::ImageObject {
+                model: ObjectModel {
+                    points_mm: &obj.points_mm,
+                    normals: &obj.normals,
+                    diameter_mm: obj.diameter_mm,
+                    mesh: &obj.mesh,
+                },
+                members: (0..n_members)
+                    .map(|m| MemberModel {
+                        keys: &obj.keys[m],
+                        key_fn: match &self.source {
+                            MemberSource::Networks { .. } => &key_fns[m] as &dyn KeyFn,
+                            MemberSource::Simulated(_) => &obj.fourier[m] as &dyn KeyFn,
+                        },
                     })
-                    .collect::<Result<_>>()?,
-                _ => Vec::new(),
+                    .collect(),
+            })
+            .collect();
+        let blocks: Vec<NetOutput> = runnable
+            .iter()
+            .flat_map(|&i| outputs[i].iter().map(|(q, l)| NetOutput { res_px: res, queries: q, mask_logits: l }))
+            .collect();
+        if !blocks.is_empty() {
+            let t = Instant::now();
+            let (data, offsets) = pack_outputs(&blocks)?;
+            let device_outputs = GpuBuffer::from_slice(self.ctx, "image outputs", &data)?;
+            timings.select_s += t.elapsed().as_secs_f64();
+            let dets: Vec<hypotheses::ImageDetection> = runnable
+                .iter()
+                .enumerate()
+                .map(|(ri, &i)| hypotheses::ImageDetection {
+                    object: object_order[&detections[i].obj_id],
+                    input: DetectionInput {
+                        detection_id: det_ids[i],
+                        k_crop: results[i].crop.expect("cropped").k_crop,
+                        outputs: blocks[ri * n_members..(ri + 1) * n_members].to_vec(),
+                    },
+                    out_offsets: offsets[ri * n_members..(ri + 1) * n_members].to_vec(),
+                    depth: depth_crops[ri].as_ref().map(|(s, v)| hypotheses::DepthCrop { sensor_mm: s, valid: v }),
+                })
+                .collect();
+            let inputs = hypotheses::ImageInputs {
+                surfaces: &self.surfaces,
+                objects: &image_objects,
+                outputs: &device_outputs,
+                detections: &dets,
             };
-            // Empty without depth: the estimator then runs no depth refinement.
-            let depth_in: Vec<Option<hypotheses::DepthCrop>> =
-                depth_crops.iter().map(|(s, v)| Some(hypotheses::DepthCrop { sensor_mm: s, valid: v })).collect();
-            let est = hypotheses::estimate_with_depth(
-                self.ctx,
-                &self.renderer,
-                &object,
-                &members,
-                &inputs,
-                &depth_in,
-                &est_cfg,
-            )?;
+            let est = hypotheses::estimator::estimate_image(self.ctx, &self.renderer, &inputs, &est_cfg)?;
             timings.add_estimator(&est.timings);
-            for (&i, per_member) in dets.iter().zip(est.items) {
+            for (&i, per_member) in runnable.iter().zip(est.items) {
                 results[i].members = per_member;
             }
         }
@@ -339,6 +356,7 @@ impl Engine<'_> {
         }
         timings.stats_s = t.elapsed().as_secs_f64();
         timings.total_s = t_all.elapsed().as_secs_f64();
+        timings.gpu = self.ctx.counters().since(&counters_before);
         Ok(ImageResult { detections: results, timings })
     }
 }

@@ -50,3 +50,11 @@ pub fn check_hypotheses(what: &str, n: usize) -> Result<()> {
 pub fn check_members(what: &str, n: usize) -> Result<()> {
     check_range(what, n as u64, 1, MAX_MEMBERS as u64)
 }
+
+/// Most detections per image the bench's transfer rows run (the engine itself takes any number).
+pub const MAX_BENCH_DETECTIONS: usize = 256;
+
+/// Detections per image of a bench row: 1..=[`MAX_BENCH_DETECTIONS`].
+pub fn check_detections(what: &str, n: usize) -> Result<()> {
+    check_range(what, n as u64, 1, MAX_BENCH_DETECTIONS as u64)
+}

@@ -20,6 +20,7 @@ pub use result::{Detection, DetectionDebug, DetectionResult, ImageResult, StageT
 pub use simulated::SimulatedEnsemble;
 
 use crate::correspondence::simulated::FourierKeys;
+use crate::correspondence::{SurfaceInput, SurfaceSet};
 use crate::ensemble::StatsConfig;
 use crate::geometry::crop::CropConfig;
 use crate::geometry::Symmetries;
@@ -145,6 +146,9 @@ pub struct Engine<'g> {
     renderer: Renderer,
     source: MemberSource,
     objects: BTreeMap<u32, EngineObject>,
+    /// Every object's surface samples, normals and member keys on the device (object order: `objects`' keys),
+    /// uploaded once here and bound by every image's batch.
+    surfaces: SurfaceSet,
     /// The settings.
     pub config: EngineConfig,
 }
@@ -249,7 +253,16 @@ impl<'g> Engine<'g> {
         if objects.is_empty() {
             return Err(Error::invalid("engine", "no object of the model set has weights (object_index)"));
         }
-        Ok(Engine { ctx, renderer, source, objects, config })
+        let inputs: Vec<SurfaceInput> = objects
+            .values()
+            .map(|o: &EngineObject| SurfaceInput {
+                points_mm: &o.points_mm,
+                normals: &o.normals,
+                keys: o.keys.iter().map(|k| k.as_slice()).collect(),
+            })
+            .collect();
+        let surfaces = SurfaceSet::new(ctx, &inputs)?;
+        Ok(Engine { ctx, renderer, source, objects, surfaces, config })
     }
 
     /// The GPU context.

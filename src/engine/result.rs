@@ -92,13 +92,19 @@ impl DetectionResult {
     }
 }
 
-/// Wall-clock time per stage of one call, seconds.
+/// Wall-clock time per stage of one call, seconds, and what the call cost the GPU queue (counted by the context:
+/// submissions, bytes up and down, readbacks). The per-kernel times (`pool_s` … `score_s`) are measured only
+/// with `EstimatorConfig::profile_stages`; otherwise the kernels run as one submission timed by `gpu_batch_s`.
 #[derive(Clone, Copy, Debug, Default, serde::Serialize)]
 pub struct StageTimings {
     /// Crops (image resampling and K_crop).
     pub crop_s: f64,
     /// Member outputs: network forward passes, or the simulated source's renders.
     pub members_s: f64,
+    /// The hypothesis batch (pooling to scoring) from its submission to the end of its one readback.
+    pub gpu_batch_s: f64,
+    /// Pooling of the outputs into the hypothesis grid (profiled runs).
+    pub pool_s: f64,
     /// log Z (correspondence distribution).
     pub logz_s: f64,
     /// Sampling of 4-point sets.
@@ -111,10 +117,17 @@ pub struct StageTimings {
     pub select_s: f64,
     /// Refinement (and depth refinement, when on).
     pub refine_s: f64,
+    /// Of which the batched set-up (visible surfaces, keys, log-partition images).
+    pub refine_setup_s: f64,
+    /// Of which the BFGS runs.
+    pub refine_bfgs_s: f64,
     /// Ensemble statistics.
     pub stats_s: f64,
     /// The whole call.
     pub total_s: f64,
+    /// Queue submissions, uploads and readbacks of the call (another thread's work on the same context in the
+    /// meantime is included).
+    pub gpu: crate::gpu::GpuCounters,
 }
 
 impl StageTimings {
@@ -125,6 +138,10 @@ impl StageTimings {
         self.score_s += t.score_s;
         self.select_s += t.select_s + t.prepare_s;
         self.refine_s += t.refine_s + t.depth_refine_s;
+        self.gpu_batch_s += t.batch_s;
+        self.pool_s += t.pool_s;
+        self.refine_setup_s += t.refine_setup_s;
+        self.refine_bfgs_s += t.refine_bfgs_s;
     }
 
     /// Sums another call's timings into this one.
@@ -139,6 +156,11 @@ impl StageTimings {
         self.refine_s += o.refine_s;
         self.stats_s += o.stats_s;
         self.total_s += o.total_s;
+        self.gpu_batch_s += o.gpu_batch_s;
+        self.pool_s += o.pool_s;
+        self.refine_setup_s += o.refine_setup_s;
+        self.refine_bfgs_s += o.refine_bfgs_s;
+        self.gpu.accumulate(&o.gpu);
     }
 }
 

@@ -4,7 +4,6 @@
 use super::GpuContext;
 use crate::{Error, Result};
 use std::marker::PhantomData;
-use wgpu::util::DeviceExt;
 
 /// A storage buffer of `len` elements of `T`.
 pub struct GpuBuffer<T: bytemuck::Pod> {
@@ -35,11 +34,7 @@ impl<T: bytemuck::Pod> GpuBuffer<T> {
     pub fn from_slice(ctx: &GpuContext, label: &str, data: &[T]) -> Result<Self> {
         Self::check_size(ctx, label, data.len())?;
         let contents: &[u8] = if data.is_empty() { &[0u8; 4] } else { bytemuck::cast_slice(data) };
-        let buffer = ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-            label: Some(label),
-            contents,
-            usage: USAGE,
-        });
+        let buffer = ctx.buffer_init(label, contents, USAGE);
         Ok(GpuBuffer { buffer, len: data.len(), label: label.to_string(), _t: PhantomData })
     }
 
@@ -85,7 +80,7 @@ impl<T: bytemuck::Pod> GpuBuffer<T> {
         if offset + data.len() > self.len {
             return Err(Error::shape(format!("write into {}", self.label), &[self.len], &[offset + data.len()]));
         }
-        ctx.queue.write_buffer(&self.buffer, (offset * std::mem::size_of::<T>()) as u64, bytemuck::cast_slice(data));
+        ctx.write_buffer(&self.buffer, (offset * std::mem::size_of::<T>()) as u64, bytemuck::cast_slice(data));
         Ok(())
     }
 
@@ -116,7 +111,7 @@ pub fn read_buffer<T: bytemuck::Pod>(
         .device
         .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some(&format!("{label} readback")) });
     enc.copy_buffer_to_buffer(src, offset, &staging, 0, bytes);
-    ctx.queue.submit([enc.finish()]);
+    ctx.submit([enc.finish()]);
     map_read(ctx, &staging, label)
 }
 
@@ -135,6 +130,44 @@ pub fn map_read<T: bytemuck::Pod>(ctx: &GpuContext, staging: &wgpu::Buffer, labe
         let view = slice.get_mapped_range().map_err(|e| Error::gpu(format!("map {label}"), e.to_string()))?;
         bytemuck::pod_collect_to_vec(&view)
     };
+    ctx.count_readback(staging.size());
     staging.unmap();
     Ok(out)
+}
+
+/// Finishes `encoder` with copies of every `(buffer, bytes)` in `sources` into one staging buffer, submits it
+/// once and maps it once: one round trip for all of a batch's results. Returns each source's bytes.
+pub fn read_buffers(
+    ctx: &GpuContext,
+    mut encoder: wgpu::CommandEncoder,
+    sources: &[(&wgpu::Buffer, u64)],
+    label: &str,
+) -> Result<Vec<Vec<u8>>> {
+    let mut offsets = Vec::with_capacity(sources.len());
+    let mut total = 0u64;
+    for &(_, bytes) in sources {
+        if bytes % wgpu::COPY_BUFFER_ALIGNMENT != 0 {
+            return Err(Error::invalid(format!("read {label}"), format!("{bytes} B is not a multiple of 4")));
+        }
+        offsets.push(total);
+        total += bytes;
+    }
+    if total == 0 {
+        ctx.checked(label, || ctx.submit([encoder.finish()]))?;
+        return Ok(sources.iter().map(|_| Vec::new()).collect());
+    }
+    let staging = ctx.device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some(&format!("{label} (download)")),
+        size: total,
+        usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+        mapped_at_creation: false,
+    });
+    for (&(src, bytes), &off) in sources.iter().zip(&offsets) {
+        if bytes > 0 {
+            encoder.copy_buffer_to_buffer(src, 0, &staging, off, bytes);
+        }
+    }
+    ctx.checked(label, || ctx.submit([encoder.finish()]))?;
+    let all: Vec<u8> = map_read(ctx, &staging, label)?;
+    Ok(sources.iter().zip(&offsets).map(|(&(_, b), &o)| all[o as usize..(o + b) as usize].to_vec()).collect())
 }

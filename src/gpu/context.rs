@@ -67,6 +67,7 @@ pub struct GpuContext {
     /// Errors no error scope caught (wgpu's default handler would panic on them); [`GpuContext::checked`] turns
     /// them into errors.
     uncaptured: Arc<Mutex<Vec<String>>>,
+    counters: super::counters::TransferCounters,
 }
 
 const INSTALL_HINT: &str = "install Mesa's CPU Vulkan driver (lavapipe): \
@@ -160,6 +161,7 @@ impl GpuContext {
             memory_budget_bytes: memory_budget_from_env()?,
             adapters_found,
             uncaptured,
+            counters: Default::default(),
         })
     }
 
@@ -196,6 +198,35 @@ impl GpuContext {
             }),
             features: self.device.features().iter_names().map(|(n, _)| n.to_string()).collect(),
         }
+    }
+
+    /// Submits `commands` (counted in [`GpuContext::counters`]). All stage code submits through here.
+    pub fn submit(&self, commands: impl IntoIterator<Item = wgpu::CommandBuffer>) {
+        self.counters.submitted();
+        self.queue.submit(commands);
+    }
+
+    /// `queue.write_buffer`, counted as an upload.
+    pub fn write_buffer(&self, buffer: &wgpu::Buffer, offset_bytes: u64, data: &[u8]) {
+        self.counters.uploaded(data.len() as u64);
+        self.queue.write_buffer(buffer, offset_bytes, data);
+    }
+
+    /// A buffer created with `contents`, counted as an upload.
+    pub fn buffer_init(&self, label: &str, contents: &[u8], usage: wgpu::BufferUsages) -> wgpu::Buffer {
+        use wgpu::util::DeviceExt;
+        self.counters.uploaded(contents.len() as u64);
+        self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor { label: Some(label), contents, usage })
+    }
+
+    /// Records one readback of `bytes` (called by every map of a staging buffer).
+    pub(crate) fn count_readback(&self, bytes: u64) {
+        self.counters.read_back(bytes);
+    }
+
+    /// The context's transfer totals so far; take the difference of two snapshots with [`GpuCounters::since`].
+    pub fn counters(&self) -> super::GpuCounters {
+        self.counters.snapshot()
     }
 
     /// Submits nothing new and waits until the queue is idle.

@@ -5,12 +5,15 @@
 
 pub mod buffer;
 pub mod context;
+pub mod counters;
 pub mod fill;
 pub mod launch;
+pub mod layout;
 pub mod pipeline;
 pub mod shaders;
 pub mod split;
 
 pub use buffer::GpuBuffer;
 pub use context::{AdapterReport, GpuContext, WorkLimits};
+pub use counters::GpuCounters;
 pub use pipeline::PipelineCache;

@@ -1,8 +1,9 @@
-//! Hypothesis generation on the GPU (shaders/hypotheses/generate.wgsl): per hypothesis, P3P on its first three
+//! Hypothesis generation on the GPU (src/hypotheses/generate.wgsl): per hypothesis, P3P on its first three
 //! sampled correspondences, the 4th choosing among the solutions (or SurfEmb's random pick), then pruning.
 
+use crate::correspondence::batch::BatchParams;
 use crate::correspondence::GpuBatch;
-use crate::gpu::launch::dispatch;
+use crate::gpu::launch::{self, Bind, Groups};
 use crate::gpu::pipeline::Binding;
 use crate::gpu::GpuContext;
 use crate::Result;
@@ -23,8 +24,15 @@ pub mod status {
     pub const FACING: u32 = 5;
 }
 
-/// Writes `batch.hyps` (needs `batch.draws`).
+/// Writes `batch.hyps` (needs `batch.draws`; one submission).
 pub fn generate_gpu(ctx: &GpuContext, batch: &GpuBatch) -> Result<()> {
+    let mut enc = launch::encoder(ctx, "hypotheses generate");
+    record_generate(ctx, &mut enc, batch)?;
+    launch::submit(ctx, "hypotheses generate", enc)
+}
+
+/// Records the kernel that writes `batch.hyps` (after `batch.draws`) into `encoder`.
+pub fn record_generate(ctx: &GpuContext, encoder: &mut wgpu::CommandEncoder, batch: &GpuBatch) -> Result<()> {
     if batch.max_hyp == 0 {
         return Ok(());
     }
@@ -38,13 +46,19 @@ pub fn generate_gpu(ctx: &GpuContext, batch: &GpuBatch) -> Result<()> {
         &[StorageRead, StorageRead, StorageRead, StorageRead, StorageReadWrite, Uniform],
     );
     let gx = batch.max_hyp.div_ceil(64) as u32;
-    dispatch(
+    launch::record(
         ctx,
+        encoder,
         &k,
         "hypotheses generate",
-        &[&batch.items.buffer, &batch.draws.buffer, &batch.points.buffer, &batch.normals.buffer, &batch.hyps.buffer],
-        // [n_items, groups_x, opaque_zero (must be 0: P3P's compensated arithmetic), pad]
-        bytemuck::cast_slice(&[batch.len() as u32, gx, 0, 0]),
-        (gx, batch.len() as u32),
+        &[
+            Bind::whole(&batch.items.buffer),
+            Bind::whole(&batch.draws.buffer),
+            Bind::whole(&batch.points),
+            Bind::whole(&batch.normals),
+            Bind::whole(&batch.hyps.buffer),
+        ],
+        &BatchParams::new(batch.len(), gx),
+        Groups::Xy(gx, batch.len() as u32),
     )
 }

@@ -1,7 +1,7 @@
 //! P3P: three bearing ↔ model-point correspondences → up to four camera poses, solved with **Lambda Twist**
 //! (Persson & Nordberg, ECCV 2018, Algorithm 1) plus safeguards that single precision needs. The CPU path here
 //! is f64 with PoseLib's calling convention (slices in, caller-owned `Vec<Pose>` cleared and filled, count
-//! returned, degenerate input → 0 solutions); the GPU path (shaders/hypotheses/p3p.wgsl, dispatched by
+//! returned, degenerate input → 0 solutions); the GPU path (src/hypotheses/lambda_twist.wgsl, dispatched by
 //! [`solve_gpu`]) is the same algorithm step by step in f32 with a fixed four-slot output per triplet plus a count.
 //!
 //! Equations solved: for unit bearings y_i and unknown depths λ_i > 0 with x_cam = λ_i·y_i = R·X_i + t,
@@ -37,7 +37,7 @@
 // `!(x > 0.0)` is deliberate throughout: it also rejects NaN, which `x <= 0.0` would let through.
 #![allow(clippy::neg_cmp_op_on_partial_ord, clippy::nonminimal_bool)]
 
-use crate::gpu::launch::dispatch;
+use crate::gpu::launch::{dispatch, Bind, Groups};
 use crate::gpu::pipeline::Binding;
 use crate::gpu::split::workgroup_grid;
 use crate::gpu::{GpuBuffer, GpuContext};
@@ -447,6 +447,28 @@ impl GpuSolution {
 }
 
 /// Solves many P3P problems on the GPU (f32): per problem, up to 4 poses. Returns one Vec per problem.
+/// The uniform of src/hypotheses/p3p.wgsl.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+pub(crate) struct P3pSolveParams {
+    n: u32,
+    groups_x: u32,
+    /// Must be 0: read by the kernel's compensated arithmetic so the compiler cannot fold it.
+    opaque_zero: u32,
+    _pad1: u32,
+}
+
+/// The Rust twins of p3p_solve.wgsl's structs.
+pub(crate) fn gpu_twins() -> Vec<crate::gpu::layout::TwinLayout> {
+    use crate::gpu::layout::gpu_twin;
+    let f = "hypotheses/p3p.wgsl";
+    vec![
+        gpu_twin!(GpuProblem, f, "Problem", [bearings, points]),
+        gpu_twin!(GpuSolution, f, "Solution", [rt]),
+        gpu_twin!(P3pSolveParams, f, "Params", [n, groups_x, opaque_zero, _pad1]),
+    ]
+}
+
 /// Problems are dispatched in chunks that stay within the device's binding and workgroup limits.
 pub fn solve_gpu(ctx: &GpuContext, problems: &[GpuProblem]) -> Result<Vec<Vec<Pose>>> {
     let (sols, counts) = solve_gpu_raw(ctx, problems)?;
@@ -460,11 +482,11 @@ pub fn solve_gpu(ctx: &GpuContext, problems: &[GpuProblem]) -> Result<Vec<Vec<Po
 /// As [`solve_gpu`], returning the raw slots (4 per problem, unwritten slots poisoned with NaN) and counts
 /// (poisoned with u32::MAX before the dispatch, so an unwritten problem is visible).
 pub fn solve_gpu_raw(ctx: &GpuContext, problems: &[GpuProblem]) -> Result<(Vec<GpuSolution>, Vec<u32>)> {
-    solve_gpu_raw_with(ctx, "hypotheses/p3p_solve", crate::gpu::shaders::P3P_SOLVE, problems)
+    solve_gpu_raw_with(ctx, "hypotheses/p3p_solve", crate::gpu::shaders::HYPOTHESES_P3P, problems)
 }
 
 /// [`solve_gpu_raw`] with the kernel compiled from `source` (resolved like any kernel file) under the cache name
-/// `kernel_name` (same bindings as shaders/hypotheses/p3p_solve.wgsl): lets diagnostics run a modified solver
+/// `kernel_name` (same bindings as src/hypotheses/p3p.wgsl): lets diagnostics run a modified solver
 /// without rebuilding the crate.
 #[doc(hidden)]
 pub fn solve_gpu_raw_with(
@@ -502,10 +524,9 @@ pub fn solve_gpu_raw_with(
             ctx,
             &kernel,
             "p3p solve",
-            &[&input.buffer, &sols.buffer, &counts.buffer],
-            // [n, groups_x, opaque_zero (must be 0: the kernel's compensated arithmetic), pad]
-            bytemuck::cast_slice(&[n as u32, gx, 0, 0]),
-            (gx, gy),
+            &[Bind::whole(&input.buffer), Bind::whole(&sols.buffer), Bind::whole(&counts.buffer)],
+            &P3pSolveParams { n: n as u32, groups_x: gx, opaque_zero: 0, _pad1: 0 },
+            Groups::Xy(gx, gy),
         )?;
         all_sols.extend(sols.read(ctx)?);
         let c = counts.read(ctx)?;

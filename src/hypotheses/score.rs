@@ -1,9 +1,10 @@
-//! Scoring of every kept hypothesis on the GPU (shaders/hypotheses/score.wgsl): one workgroup per hypothesis
+//! Scoring of every kept hypothesis on the GPU (src/hypotheses/score.wgsl): one workgroup per hypothesis
 //! splats all m surface samples into a per-cell z-buffer in workgroup memory and sums SurfEmb's mask and
 //! correspondence terms (§4.9).
 
+use crate::correspondence::batch::BatchParams;
 use crate::correspondence::GpuBatch;
-use crate::gpu::launch::dispatch;
+use crate::gpu::launch::{self, Bind, Groups};
 use crate::gpu::pipeline::Binding;
 use crate::gpu::GpuContext;
 use crate::{Error, Result};
@@ -11,8 +12,15 @@ use crate::{Error, Result};
 /// Largest grid (cells) the score kernel's workgroup z-buffer holds (74², a 224 crop down-sampled by 3).
 pub const MAX_CELLS: usize = 5476;
 
-/// Writes `batch.scores` (needs `batch.hyps`, `batch.logz`).
+/// Writes `batch.scores` (needs `batch.hyps`, `batch.logz`; one submission).
 pub fn score_gpu(ctx: &GpuContext, batch: &GpuBatch) -> Result<()> {
+    let mut enc = launch::encoder(ctx, "hypotheses score");
+    record_score(ctx, &mut enc, batch)?;
+    launch::submit(ctx, "hypotheses score", enc)
+}
+
+/// Records the kernel that writes `batch.scores` (after `batch.hyps` and `batch.logz`) into `encoder`.
+pub fn record_score(ctx: &GpuContext, encoder: &mut wgpu::CommandEncoder, batch: &GpuBatch) -> Result<()> {
     if batch.max_hyp == 0 {
         return Ok(());
     }
@@ -36,20 +44,21 @@ pub fn score_gpu(ctx: &GpuContext, batch: &GpuBatch) -> Result<()> {
         "main",
         &[StorageRead, StorageRead, StorageRead, StorageRead, StorageRead, StorageRead, StorageReadWrite, Uniform],
     );
-    dispatch(
+    launch::record(
         ctx,
+        encoder,
         &k,
         "hypotheses score",
         &[
-            &batch.items.buffer,
-            &batch.cells.buffer,
-            &batch.keys.buffer,
-            &batch.logz.buffer,
-            &batch.points.buffer,
-            &batch.hyps.buffer,
-            &batch.scores.buffer,
+            Bind::whole(&batch.items.buffer),
+            Bind::whole(&batch.cells.buffer),
+            Bind::whole(&batch.keys),
+            Bind::whole(&batch.logz.buffer),
+            Bind::whole(&batch.points),
+            Bind::whole(&batch.hyps.buffer),
+            Bind::whole(&batch.scores.buffer),
         ],
-        bytemuck::cast_slice(&[batch.len() as u32, 0, 0, 0]),
-        (batch.max_hyp as u32, batch.len() as u32),
+        &BatchParams::new(batch.len(), 0),
+        Groups::Xy(batch.max_hyp as u32, batch.len() as u32),
     )
 }

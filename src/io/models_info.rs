@@ -4,10 +4,9 @@
 //! written here diff cleanly against the toolkit's. A wrong field, or a key given twice (at the top level or in an
 //! entry), is an [`Error::Parse`] naming the file, the object id and the field. The bounding box (`min_*`,
 //! `size_*`) may be absent, as BOP's tools need only the diameter and the symmetries: such fields are listed in
-//! [`ModelInfo::missing`] and [`ModelInfo::fill_missing`] computes them from the mesh ([`ModelSet`] does, with
-//! a log note). [`read_models_info_partial`] also lets the diameter be absent, for callers that have the mesh.
-//!
-//! [`ModelSet`]: crate::io::models::ModelSet
+//! [`ModelInfo::missing`] and [`ModelInfo::fill_missing`] computes them from the mesh (`io::models::ModelSet`
+//! does, with a log note). [`read_models_info_partial`] also lets the diameter be absent, for callers that have the
+//! mesh.
 
 use super::json_strict::parse_json_strict;
 use crate::geometry::{ContinuousSymmetry, Mesh, Pose, Symmetries};

@@ -1,7 +1,7 @@
 //! SurfEmb's networks in burn (CPU: the `flex` backend; chosen by measurement, benches/README.md): the query
 //! U-Net (ResNet18 encoder, one decoder and 13-channel head per object, bilinear ×2 with align_corners = false)
 //! and the SIREN key nets, at any [`NetShape`]. One [`BurnMember`] serves both training (parameters on an
-//! autodiff device, BatchNorm in train mode) and the CPU inference backend ([`super::cpu_backend`]).
+//! autodiff device, BatchNorm in train mode) and the CPU inference backend (`nets::cpu_backend`, built on it).
 //!
 //! Takes a [`MemberWeights`] (any file [`super::weights::load_member`] reads, or a fresh
 //! [`super::init::init_member_with`]); gives it back ([`BurnMember::to_weights`]) for posemble's safetensors
@@ -15,7 +15,8 @@ mod layers;
 pub use infer::FoldedMember;
 pub use layers::BnMode;
 
-use super::weights::{MemberWeights, NetShape, StateDict, Tensor as HostTensor, EMB_DIM, SIREN_OMEGA};
+use super::state_dict::{StateDict, Tensor as HostTensor};
+use super::weights::{MemberWeights, NetShape, EMB_DIM, SIREN_OMEGA};
 use crate::{Error, Result};
 use burn::tensor::activation::relu;
 use burn::tensor::{Device, Int, Tensor, TensorData};

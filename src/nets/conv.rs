@@ -1,12 +1,13 @@
-//! Convolution launcher (shaders/nets/conv.wgsl): records one implicit-GEMM convolution of `n_img` images into a
+//! Convolution launcher (src/nets/conv.wgsl): records one implicit-GEMM convolution of `n_img` images into a
 //! command encoder, with the fused epilogue (bias, residual, ReLU or sin(ω·)) and the output layouts the nets need.
 //! Weights live on the device as [`GpuConv`] (BatchNorm already folded).
 
 use super::weights::Conv;
+use crate::gpu::launch::{self, Bind, Groups};
+use crate::gpu::layout::{gpu_twin, TwinLayout};
 use crate::gpu::pipeline::Binding;
 use crate::gpu::{GpuBuffer, GpuContext};
 use crate::{Error, Result};
-use wgpu::util::DeviceExt;
 
 /// Which convolution kernel runs.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
@@ -106,6 +107,7 @@ pub const TILE_M: usize = 64;
 /// pixels per workgroup (its `@workgroup_size`).
 pub const TILE_N: usize = 64;
 
+/// conv.wgsl's `Params`.
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
 struct Params {
@@ -129,6 +131,37 @@ struct Params {
     img_base: u32,
     n_img: u32,
     grid_x: u32,
+}
+
+/// The Rust twins of conv.wgsl's structs.
+pub(crate) fn gpu_twins() -> Vec<TwinLayout> {
+    vec![gpu_twin!(
+        Params,
+        "nets/conv.wgsl",
+        "Params",
+        [
+            cin,
+            h_in,
+            w_in,
+            cout,
+            h_out,
+            w_out,
+            ksize,
+            stride,
+            pad,
+            act,
+            omega,
+            out_layout,
+            in_img_stride,
+            out_img_stride,
+            out_c_offset,
+            has_res,
+            res_img_stride,
+            img_base,
+            n_img,
+            grid_x
+        ]
+    )]
 }
 
 /// One convolution over images `img_base..img_base + n_img` of the bound buffers.
@@ -157,7 +190,8 @@ pub struct ConvCall<'a> {
     pub residual: Option<&'a wgpu::Buffer>,
 }
 
-/// Records `call` into `enc` with `kernel`. Errors when the grid exceeds the device's workgroup counts.
+/// Records `call` into `enc` with `kernel`. Errors (naming the kernel) when the grid exceeds the device's
+/// workgroup counts.
 pub fn record_conv(
     ctx: &GpuContext,
     enc: &mut wgpu::CommandEncoder,
@@ -204,18 +238,12 @@ pub fn record_conv(
     let (entry, name, gx, gy, gz) = match kernel {
         ConvKernel::Tiled => {
             let tiles = (np * call.n_img).div_ceil(TILE_N);
-            let gz = tiles.div_ceil(max);
+            let gz = tiles.div_ceil(max).max(1);
             ("tiled", "nets/conv.tiled", tiles.div_ceil(gz), c.cout.div_ceil(TILE_M), gz)
         }
         ConvKernel::Naive => ("naive", "nets/conv.naive", np.div_ceil(TILE_N), c.cout, call.n_img),
     };
     let p = Params { grid_x: gx as u32, ..p };
-    if gx > max || gy > max || gz > max {
-        return Err(Error::gpu(
-            "conv dispatch",
-            format!("grid {gx}×{gy}×{gz} exceeds {max} workgroups per dimension; split the batch"),
-        ));
-    }
     let k = ctx.pipelines.kernel(
         &ctx.device,
         name,
@@ -230,27 +258,9 @@ pub fn record_conv(
             Binding::Uniform,
         ],
     );
-    let params = ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-        label: Some("conv params"),
-        contents: bytemuck::bytes_of(&p),
-        usage: wgpu::BufferUsages::UNIFORM,
-    });
+    // Without a residual the kernel never reads binding 3; the bias stands in for it.
     let res = call.residual.unwrap_or(&c.b.buffer);
-    let bind = ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
-        label: Some("conv bind"),
-        layout: &k.layout,
-        entries: &[
-            wgpu::BindGroupEntry { binding: 0, resource: call.x.as_entire_binding() },
-            wgpu::BindGroupEntry { binding: 1, resource: c.w.buffer.as_entire_binding() },
-            wgpu::BindGroupEntry { binding: 2, resource: c.b.buffer.as_entire_binding() },
-            wgpu::BindGroupEntry { binding: 3, resource: res.as_entire_binding() },
-            wgpu::BindGroupEntry { binding: 4, resource: call.y.as_entire_binding() },
-            wgpu::BindGroupEntry { binding: 5, resource: params.as_entire_binding() },
-        ],
-    });
-    let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some(name), timestamp_writes: None });
-    pass.set_pipeline(&k.pipeline);
-    pass.set_bind_group(0, &bind, &[]);
-    pass.dispatch_workgroups(gx as u32, gy as u32, gz as u32);
-    Ok(())
+    let bufs = [Bind::whole(call.x), (&c.w.buffer).into(), (&c.b.buffer).into(), res.into(), call.y.into()];
+    let grid = Groups::Xyz(gx as u32, gy as u32, gz as u32);
+    launch::record(ctx, enc, &k, name, &bufs, &p, grid)
 }

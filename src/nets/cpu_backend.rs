@@ -2,7 +2,7 @@
 //! key cache's work) run through burn's `flex` CPU backend ([`super::burn_net`]) instead of WGSL. It exists
 //! because a CPU "GPU" (lavapipe/llvmpipe) runs the WGSL networks at well under 1 GFLOP/s, while this path
 //! runs them as multithreaded GEMMs. Same inputs and outputs as [`super::Ensemble`]'s host-side calls, so the
-//! engine only chooses ([`super::backend::Networks`]); everything after the networks stays where it is.
+//! engine only chooses ([`super::Networks`]); everything after the networks stays where it is.
 
 use super::burn_net::{to_vec, BurnMember, FoldedMember};
 use super::cpu::{rotate_inputs, rotation_average};

@@ -83,7 +83,7 @@ impl KeyNet {
         let h1 = GpuBuffer::<f32>::zeroed(ctx, "siren h1", width * chunk)?;
         let kc = GpuBuffer::<f32>::zeroed(ctx, "siren keys chunk", EMB_DIM * chunk)?;
         ctx.checked("key net", || -> Result<()> {
-            let mut enc = ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("keys") });
+            let mut enc = crate::gpu::launch::encoder(ctx, "keys");
             let mut inputs = Vec::new();
             for start in (0..n).step_by(chunk) {
                 let len = chunk.min(n - start);
@@ -130,7 +130,7 @@ impl KeyNet {
                     (len * EMB_DIM * 4) as u64,
                 );
             }
-            ctx.queue.submit([enc.finish()]);
+            ctx.submit([enc.finish()]);
             Ok(())
         })?
     }

@@ -38,6 +38,7 @@ pub mod key_net;
 pub mod query_net;
 pub mod resample;
 pub mod rotate;
+pub mod state_dict;
 pub mod torch_ckpt;
 pub mod weights;
 
@@ -452,7 +453,7 @@ impl Ensemble {
         let (guard, chunk) = self.workspace_for(ctx, res, crops.len())?;
         let ws = guard.as_ref().ok_or_else(|| Error::invalid("workspace", "missing"))?;
         ctx.checked("query-net forward", || -> Result<()> {
-            let mut enc = ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("forward") });
+            let mut enc = crate::gpu::launch::encoder(ctx, "forward");
             let ob = (per_out * 4) as u64;
             for (m, out) in outputs.iter().enumerate() {
                 self.record_member(ctx, &mut enc, m, ws, &staged, &objects, chunk, &mut |enc, start, n| {
@@ -467,14 +468,14 @@ impl Ensemble {
                     }
                 })?;
             }
-            ctx.queue.submit([enc.finish()]);
+            ctx.submit([enc.finish()]);
             Ok(())
         })??;
         Ok(ForwardOutput { res, n_crops: crops.len(), members: outputs })
     }
 
     /// SurfEmb's 4-rotation test-time ensemble (`infer_cnn`, spec §4.2) on the device, in one command encoder:
-    /// each crop rotated by 0°, 90°, 180° and 270° as `utils.rotate_batch` does (shaders/nets/rotate.wgsl), all
+    /// each crop rotated by 0°, 90°, 180° and 270° as `utils.rotate_batch` does (src/nets/rotate.wgsl), all
     /// 4B crops through every member, the outputs rotated back and averaged (mask logits and queries alike, not
     /// probabilities). Outputs as [`Self::forward`]'s, B crops per member. The workspace budget applies to 4B crops.
     pub fn forward_rotation_ensemble_device(&self, ctx: &GpuContext, crops: &[Crop]) -> Result<ForwardOutput> {
@@ -493,8 +494,7 @@ impl Ensemble {
         let (guard, chunk) = self.workspace_for(ctx, res, 4 * b)?;
         let ws = guard.as_ref().ok_or_else(|| Error::invalid("workspace", "missing"))?;
         ctx.checked("rotation-ensemble forward", || -> Result<()> {
-            let mut enc =
-                ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("rotation forward") });
+            let mut enc = crate::gpu::launch::encoder(ctx, "rotation forward");
             rotate::record_rotate_inputs(ctx, &mut enc, &staged.buffer, &rotated.buffer, 3, res, b, &ctx.work_limits)?;
             let ob = (per_out * 4) as u64;
             for (m, out) in outputs.iter().enumerate() {
@@ -506,7 +506,7 @@ impl Ensemble {
                     enc.copy_buffer_to_buffer(&mean.buffer, s as u64 * ob, &out.buffer, i as u64 * ob, ob);
                 }
             }
-            ctx.queue.submit([enc.finish()]);
+            ctx.submit([enc.finish()]);
             Ok(())
         })??;
         Ok(ForwardOutput { res, n_crops: b, members: outputs })

@@ -1,12 +1,13 @@
-//! Max-pool 3×3/2 and bilinear ×2 launchers (shaders/nets/resample.wgsl): one thread per output element over
+//! Max-pool 3×3/2 and bilinear ×2 launchers (src/nets/resample.wgsl): one thread per output element over
 //! images × channels × pixels, on a grid split by `gpu::split::workgroup_grid`.
 
+use crate::gpu::launch::{self, Groups};
+use crate::gpu::layout::{gpu_twin, TwinLayout};
 use crate::gpu::pipeline::Binding;
-use crate::gpu::split::workgroup_grid;
 use crate::gpu::GpuContext;
 use crate::Result;
-use wgpu::util::DeviceExt;
 
+/// resample.wgsl's `Params`.
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
 struct Params {
@@ -20,7 +21,18 @@ struct Params {
     out_img_stride: u32,
     out_c_offset: u32,
     img_base: u32,
-    _pad: [u32; 2],
+    _pad0: u32,
+    _pad1: u32,
+}
+
+/// The Rust twins of resample.wgsl's structs.
+pub(crate) fn gpu_twins() -> Vec<TwinLayout> {
+    vec![gpu_twin!(
+        Params,
+        "nets/resample.wgsl",
+        "Params",
+        [c, h_in, w_in, h_out, w_out, n_img, in_img_stride, out_img_stride, out_c_offset, img_base, _pad0, _pad1]
+    )]
 }
 
 /// Which resampling op.
@@ -81,7 +93,8 @@ pub fn record_resample(ctx: &GpuContext, enc: &mut wgpu::CommandEncoder, call: &
         out_img_stride: call.out_img_stride as u32,
         out_c_offset: call.out_c_offset as u32,
         img_base: call.img_base as u32,
-        _pad: [0; 2],
+        _pad0: 0,
+        _pad1: 0,
     };
     let (name, entry) = match call.op {
         Resample::MaxPool => ("nets/resample.maxpool", "maxpool"),
@@ -94,25 +107,7 @@ pub fn record_resample(ctx: &GpuContext, enc: &mut wgpu::CommandEncoder, call: &
         entry,
         &[Binding::StorageRead, Binding::StorageReadWrite, Binding::Uniform],
     );
-    let params = ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-        label: Some("resample params"),
-        contents: bytemuck::bytes_of(&p),
-        usage: wgpu::BufferUsages::UNIFORM,
-    });
-    let bind = ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
-        label: Some("resample bind"),
-        layout: &k.layout,
-        entries: &[
-            wgpu::BindGroupEntry { binding: 0, resource: call.x.as_entire_binding() },
-            wgpu::BindGroupEntry { binding: 1, resource: call.y.as_entire_binding() },
-            wgpu::BindGroupEntry { binding: 2, resource: params.as_entire_binding() },
-        ],
-    });
     let total = (call.n_img * call.c * h_out * w_out) as u32;
-    let (gx, gy) = workgroup_grid(total.div_ceil(64), &ctx.work_limits);
-    let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some(name), timestamp_writes: None });
-    pass.set_pipeline(&k.pipeline);
-    pass.set_bind_group(0, &bind, &[]);
-    pass.dispatch_workgroups(gx, gy, 1);
-    Ok(())
+    let bufs = [call.x.into(), call.y.into()];
+    launch::record(ctx, enc, &k, name, &bufs, &p, Groups::Linear(total.div_ceil(64)))
 }

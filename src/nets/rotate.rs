@@ -1,4 +1,4 @@
-//! The 4-rotation test-time ensemble launchers (shaders/nets/rotate.wgsl), SurfEmb's `infer_cnn` on the device:
+//! The 4-rotation test-time ensemble launchers (src/nets/rotate.wgsl), SurfEmb's `infer_cnn` on the device:
 //! [`record_rotate_inputs`] turns B normalised crops into the 4B rotated crops the query net runs on (crop b's
 //! rotation k at index 4b + k), and [`record_rotation_average`] rotates the 4B head outputs back and averages each
 //! group of four (mask logits and queries alike, as SurfEmb does). The f64 references are
@@ -6,12 +6,14 @@
 //! one storage binding each.
 
 use super::weights::HEAD_CHANNELS;
+use crate::gpu::launch::{self, Bind, Groups};
+use crate::gpu::layout::{gpu_twin, TwinLayout};
 use crate::gpu::pipeline::Binding;
 use crate::gpu::split::workgroup_grid;
 use crate::gpu::{GpuContext, WorkLimits};
 use crate::{Error, Result};
-use wgpu::util::DeviceExt;
 
+/// rotate.wgsl's `Params`.
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
 struct Params {
@@ -21,17 +23,20 @@ struct Params {
     _pad: u32,
 }
 
+/// The Rust twins of rotate.wgsl's structs.
+pub(crate) fn gpu_twins() -> Vec<TwinLayout> {
+    vec![gpu_twin!(Params, "nets/rotate.wgsl", "Params", [n, n_crops, channels, _pad])]
+}
+
 /// Crops `start..start + n` of `per` bytes each in `b`, as one binding.
-fn range(b: &wgpu::Buffer, per: u64, start: usize, n: usize) -> Result<wgpu::BindingResource<'_>> {
-    let size =
-        std::num::NonZeroU64::new(per * n as u64).ok_or_else(|| Error::invalid("rotation ensemble", "empty crop"))?;
-    Ok(wgpu::BindingResource::Buffer(wgpu::BufferBinding { buffer: b, offset: per * start as u64, size: Some(size) }))
+fn crops(b: &wgpu::Buffer, per: u64, start: usize, n: usize) -> Bind<'_> {
+    Bind::range(b, per * start as u64, per * n as u64)
 }
 
 /// Dispatches `entry` over crops `0..n_crops`, in groups whose input (`x_crop_bytes` per crop) and output
 /// (`y_crop_bytes` per crop) ranges each fit one binding of `limits`; a group's bindings start at its first crop.
 #[allow(clippy::too_many_arguments)]
-fn record(
+fn record_split(
     ctx: &GpuContext,
     enc: &mut wgpu::CommandEncoder,
     (entry, name): (&str, &'static str),
@@ -42,6 +47,9 @@ fn record(
     n_crops: usize,
     limits: &WorkLimits,
 ) -> Result<()> {
+    if x_crop_bytes == 0 || y_crop_bytes == 0 {
+        return Err(Error::invalid("rotation ensemble", "empty crop"));
+    }
     let per = x_crop_bytes.max(y_crop_bytes);
     let by_index = u32::MAX as u64 / threads_per_crop.max(1);
     let group = (limits.max_binding_bytes / per).min(by_index) as usize;
@@ -67,26 +75,11 @@ fn record(
     );
     for start in (0..n_crops).step_by(group) {
         let n = group.min(n_crops - start);
-        let params = ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-            label: Some("rotate params"),
-            contents: bytemuck::bytes_of(&Params { n_crops: n as u32, ..p }),
-            usage: wgpu::BufferUsages::UNIFORM,
-        });
-        let bind = ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
-            label: Some("rotate bind"),
-            layout: &k.layout,
-            entries: &[
-                wgpu::BindGroupEntry { binding: 0, resource: range(x, x_crop_bytes, start, n)? },
-                wgpu::BindGroupEntry { binding: 1, resource: range(y, y_crop_bytes, start, n)? },
-                wgpu::BindGroupEntry { binding: 2, resource: params.as_entire_binding() },
-            ],
-        });
+        let bufs = [crops(x, x_crop_bytes, start, n), crops(y, y_crop_bytes, start, n)];
+        let params = Params { n_crops: n as u32, ..p };
+        // The grid is split by `limits`, not the device's, so the split path is testable.
         let (gx, gy) = workgroup_grid((threads_per_crop * n as u64).div_ceil(64) as u32, limits);
-        let mut pass =
-            enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some(name), timestamp_writes: None });
-        pass.set_pipeline(&k.pipeline);
-        pass.set_bind_group(0, &bind, &[]);
-        pass.dispatch_workgroups(gx, gy, 1);
+        launch::record(ctx, enc, &k, name, &bufs, &params, Groups::Xy(gx, gy))?;
     }
     Ok(())
 }
@@ -108,7 +101,7 @@ pub fn record_rotate_inputs(
     let p = Params { n: n as u32, n_crops: 0, channels: channels as u32, _pad: 0 };
     let crop = (channels * n * n) as u64;
     let names = ("rotate_inputs", "nets/rotate.inputs");
-    record(ctx, enc, names, (x, 4 * crop), (y, 16 * crop), p, 4 * crop, n_crops, limits)
+    record_split(ctx, enc, names, (x, 4 * crop), (y, 16 * crop), p, 4 * crop, n_crops, limits)
 }
 
 /// Records the average of `4·n_crops` head outputs in `x` (13·n² each: mask plane, then n²×12 queries), each
@@ -125,5 +118,5 @@ pub fn record_rotation_average(
     let p = Params { n: n as u32, n_crops: 0, channels: HEAD_CHANNELS as u32, _pad: 0 };
     let head = (HEAD_CHANNELS * n * n) as u64;
     let names = ("average", "nets/rotate.average");
-    record(ctx, enc, names, (x, 16 * head), (y, 4 * head), p, head, n_crops, limits)
+    record_split(ctx, enc, names, (x, 16 * head), (y, 4 * head), p, head, n_crops, limits)
 }

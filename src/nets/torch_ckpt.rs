@@ -17,7 +17,7 @@ pub use pickle::MAX_STACK;
 pub use value::MAX_DEPTH;
 pub use write::{write_surfemb_ckpt, HyperValue, FC_CLASSES, LIGHTNING_VERSION};
 
-use super::weights::{StateDict, Tensor};
+use super::state_dict::{StateDict, Tensor};
 use crate::{Error, Result};
 use std::collections::HashMap;
 use std::io::Read;

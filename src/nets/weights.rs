@@ -5,11 +5,11 @@
 mod safetensors_io;
 mod shape;
 
+pub use super::state_dict::{StateDict, Tensor};
 use crate::{Error, Result};
 use safetensors_io::regular_file;
 pub use safetensors_io::{read_safetensors, write_safetensors};
 pub use shape::{NetShape, MAX_SIREN_HIDDEN, SURFEMB_BASE_CH, SURFEMB_SIREN_HIDDEN, WIDTH_DIVISORS};
-use std::collections::BTreeMap;
 use std::path::Path;
 
 /// BatchNorm's epsilon in torchvision's ResNet18.
@@ -22,18 +22,6 @@ pub const EMB_DIM: usize = 12;
 pub const SIREN_OMEGA: f32 = 30.0;
 /// SurfEmb's SIREN hidden width (documentation of w = 1; a member's own is [`MemberWeights::siren_hidden`]).
 pub const SIREN_HIDDEN: usize = SURFEMB_SIREN_HIDDEN;
-
-/// A dense float32 tensor (row-major, PyTorch's shape).
-#[derive(Clone, Debug, PartialEq)]
-pub struct Tensor {
-    /// PyTorch shape.
-    pub shape: Vec<usize>,
-    /// Row-major values.
-    pub data: Vec<f32>,
-}
-
-/// Tensors by their state-dict key.
-pub type StateDict = BTreeMap<String, Tensor>;
 
 /// A 2-D convolution (square kernel), weights `[cout, cin, k, k]` as PyTorch stores them.
 #[derive(Clone, Debug, PartialEq)]

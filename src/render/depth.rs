@@ -5,13 +5,12 @@
 //! array or the readback buffer would pass the device's limits (`max_texture_array_layers`, `max_buffer_size`) or
 //! [`DEPTH_BATCH_BYTES_BUDGET`]. Same vertex stage, near/far planes and depth interpolant as
 //! [`Renderer::render`] with the pose as its only item, so the depth is the same (the tests demand bit equality).
-//! Dispatches `fs_depth` of shaders/render/mesh.wgsl.
+//! Dispatches `fs_depth` of src/render/mesh.wgsl.
 
-use super::mesh::{clip_planes_mm, pose_rows, CameraUniform, ObjectUniform};
-use super::{GpuMesh, Renderer};
+use super::common::{check_render_dims, clip_planes_mm, mesh_pipeline, pose_rows, CameraUniform, ObjectUniform};
+use super::common::{DepthPipeline, GpuMesh, Renderer};
 use crate::gpu::GpuContext;
 use crate::{Error, Intrinsics, Pose, Result};
-use wgpu::util::DeviceExt;
 
 /// Most bytes one submission's depth texture array (and its readback buffer, the same size) may take: keeps
 /// the batch's memory bounded on large images (1920×1080: 16 poses per submission; 640×480: 109).
@@ -19,14 +18,6 @@ pub const DEPTH_BATCH_BYTES_BUDGET: u64 = 128 << 20;
 
 /// What the readback buffer holds before the copy (a NaN), so a layer that was not copied cannot pass for depth.
 const POISON_BITS: u32 = 0x7fc0_dead;
-
-/// The depth-only pipeline, built once per [`Renderer`] on first use.
-pub(super) struct DepthPipeline {
-    pipeline: wgpu::RenderPipeline,
-    layout: wgpu::BindGroupLayout,
-    /// Bytes between two poses' cameras in the uniform buffer (dynamic offsets must be aligned).
-    camera_stride: u64,
-}
 
 impl DepthPipeline {
     fn new(ctx: &GpuContext) -> Result<Self> {
@@ -39,8 +30,7 @@ impl DepthPipeline {
                 blend: None,
                 write_mask: wgpu::ColorWrites::ALL,
             };
-            let (pipeline, layout) =
-                super::mesh::mesh_pipeline(device, "render depth batch", true, "fs_depth", &[Some(target)]);
+            let (pipeline, layout) = mesh_pipeline(device, "render depth batch", true, "fs_depth", &[Some(target)]);
             DepthPipeline { pipeline, layout, camera_stride }
         })
     }
@@ -125,7 +115,7 @@ impl Renderer {
     ) -> Result<Vec<Vec<f32>>> {
         k.validate()?;
         let limits = ctx.device.limits();
-        let what = super::mesh::check_render_dims(ctx, width, height)?;
+        let what = check_render_dims(ctx, width, height)?;
         if max_poses_per_submission == 0 {
             return Err(Error::invalid("depth batch", "at most 0 poses per submission"));
         }
@@ -205,16 +195,9 @@ fn render_chunk(
     // Every texture and buffer first, in their own scope: an out-of-memory error ends here, before anything is
     // submitted or mapped.
     let (bind, layers, zbuf, staging) = ctx.checked("allocate depth batch", || {
-        let cam_buf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-            label: Some("depth batch cameras"),
-            contents: &cameras,
-            usage: wgpu::BufferUsages::UNIFORM,
-        });
-        let obj_buf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-            label: Some("depth batch objects"),
-            contents: bytemuck::cast_slice(&objects),
-            usage: wgpu::BufferUsages::STORAGE,
-        });
+        let cam_buf = ctx.buffer_init("depth batch cameras", &cameras, wgpu::BufferUsages::UNIFORM);
+        let obj_buf =
+            ctx.buffer_init("depth batch objects", bytemuck::cast_slice(&objects), wgpu::BufferUsages::STORAGE);
         let bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("depth batch bind"),
             layout: &pipe.layout,
@@ -322,7 +305,7 @@ fn render_chunk(
             },
             wgpu::Extent3d { width, height, depth_or_array_layers: n },
         );
-        ctx.queue.submit([enc.finish()]);
+        ctx.submit([enc.finish()]);
         let raw: Vec<f32> = crate::gpu::buffer::map_read(ctx, &staging, "depth batch download")?;
         let (row_words, w) = (padded as usize / 4, width as usize);
         Ok((0..n as usize)

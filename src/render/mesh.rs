@@ -1,78 +1,11 @@
 //! The wgpu render pipeline: one draw per object into four colour targets (depth, xyz, id, rgb) and a
-//! Depth32Float z-buffer. Dispatches shaders/render/mesh.wgsl.
+//! Depth32Float z-buffer. Dispatches src/render/mesh.wgsl.
 
+use super::common::{check_render_dims, clip_planes_mm, mesh_pipeline, pose_rows, CameraUniform, ObjectUniform};
+use super::common::{GpuMesh, Renderer};
 use super::RenderOutput;
 use crate::gpu::GpuContext;
-use crate::{Error, Intrinsics, Mesh, Pose, Result};
-use wgpu::util::DeviceExt;
-
-/// A mesh uploaded once and drawn many times.
-pub struct GpuMesh {
-    pub(super) vertices: wgpu::Buffer,
-    pub(super) indices: wgpu::Buffer,
-    pub(super) n_indices: u32,
-    has_colors: bool,
-    /// Centre of the vertices' bounding box, mm (for near/far planes).
-    pub center_mm: nalgebra::Vector3<f64>,
-    /// Radius of a sphere around `center_mm` holding every vertex, mm.
-    pub radius_mm: f64,
-}
-
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-pub(super) struct Vertex {
-    pos: [f32; 3],
-    normal: [f32; 3],
-    color: [f32; 3],
-}
-
-impl GpuMesh {
-    /// Uploads `mesh` (validated first: an empty mesh or an out-of-range index is an error).
-    pub fn new(ctx: &GpuContext, mesh: &Mesh, label: &str) -> Result<Self> {
-        mesh.validate()?;
-        let n = mesh.positions_mm.len();
-        let verts: Vec<Vertex> = (0..n)
-            .map(|i| Vertex {
-                pos: mesh.positions_mm[i],
-                normal: mesh.normals.as_ref().map_or([0.0; 3], |v| v[i]),
-                color: mesh.colors.as_ref().map_or([0.0; 3], |v| v[i]),
-            })
-            .collect();
-        let mut lo = nalgebra::Vector3::repeat(f64::INFINITY);
-        let mut hi = nalgebra::Vector3::repeat(f64::NEG_INFINITY);
-        for p in &mesh.positions_mm {
-            for a in 0..3 {
-                lo[a] = lo[a].min(p[a] as f64);
-                hi[a] = hi[a].max(p[a] as f64);
-            }
-        }
-        let center = (lo + hi) * 0.5;
-        let radius = mesh
-            .positions_mm
-            .iter()
-            .map(|p| (nalgebra::Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64) - center).norm())
-            .fold(0.0, f64::max);
-        let indices: Vec<u32> = mesh.triangles.iter().flatten().copied().collect();
-        let vertices = ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-            label: Some(&format!("{label} vertices")),
-            contents: bytemuck::cast_slice(&verts),
-            usage: wgpu::BufferUsages::VERTEX,
-        });
-        let index_buf = ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-            label: Some(&format!("{label} indices")),
-            contents: bytemuck::cast_slice(&indices),
-            usage: wgpu::BufferUsages::INDEX,
-        });
-        Ok(GpuMesh {
-            vertices,
-            indices: index_buf,
-            n_indices: indices.len() as u32,
-            has_colors: mesh.colors.is_some(),
-            center_mm: center,
-            radius_mm: radius,
-        })
-    }
-}
+use crate::{Error, Intrinsics, Pose, Result};
 
 /// One object to draw.
 pub struct RenderItem<'a> {
@@ -103,36 +36,6 @@ impl Default for RenderOptions {
     }
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-pub(super) struct CameraUniform {
-    pub(super) k: [f32; 4],
-    pub(super) skew_w_h_near: [f32; 4],
-    pub(super) far_ambient: [f32; 4],
-    pub(super) light: [f32; 4],
-}
-
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-pub(super) struct ObjectUniform {
-    pub(super) rt: [[f32; 4]; 3],
-    pub(super) albedo: [f32; 4],
-    pub(super) id: [u32; 4],
-}
-
-/// Near and far planes (mm) around geometry spanning camera depths `nearest_mm..farthest_mm`: a little outside
-/// it, never in front of z = 1 mm (closer geometry is clipped). Shared by the full render and the depth batch, so
-/// their depths are bit-identical.
-pub(super) fn clip_planes_mm(nearest_mm: f64, farthest_mm: f64) -> (f32, f32) {
-    ((nearest_mm * 0.99).max(1.0) as f32, (farthest_mm * 1.01 + 1.0) as f32)
-}
-
-/// Rows of [R | t] as the shader's object uniform holds them.
-pub(super) fn pose_rows(pose: &Pose) -> [[f32; 4]; 3] {
-    let (r, t) = (&pose.r, &pose.t_mm);
-    std::array::from_fn(|i| [r[(i, 0)] as f32, r[(i, 1)] as f32, r[(i, 2)] as f32, t[i] as f32])
-}
-
 const FORMATS: [wgpu::TextureFormat; 4] = [
     wgpu::TextureFormat::R32Float,
     wgpu::TextureFormat::Rgba32Float,
@@ -140,98 +43,6 @@ const FORMATS: [wgpu::TextureFormat; 4] = [
     wgpu::TextureFormat::Rgba8Unorm,
 ];
 const BYTES_PER_PIXEL: [u32; 4] = [4, 16, 4, 4];
-
-/// The render pipeline over shaders/render/mesh.wgsl's vertex stage (one vertex buffer of [`Vertex`], triangle
-/// lists, no culling, Depth32Float with `Less`) with fragment entry `fs_entry` writing `targets`, and its bind group
-/// layout (0: camera uniform, with a dynamic offset when `camera_dynamic_offset`; 1: the objects' storage buffer).
-/// Shared by the full render and the depth-only batch, so their depths cannot drift apart.
-pub(super) fn mesh_pipeline(
-    device: &wgpu::Device,
-    label: &str,
-    camera_dynamic_offset: bool,
-    fs_entry: &str,
-    targets: &[Option<wgpu::ColorTargetState>],
-) -> (wgpu::RenderPipeline, wgpu::BindGroupLayout) {
-    let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-        label: Some(label),
-        source: wgpu::ShaderSource::Wgsl(crate::gpu::shaders::RENDER_MESH.into()),
-    });
-    let camera_min = camera_dynamic_offset.then(|| wgpu::BufferSize::new(std::mem::size_of::<CameraUniform>() as u64));
-    let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-        label: Some(label),
-        entries: &[
-            wgpu::BindGroupLayoutEntry {
-                binding: 0,
-                visibility: wgpu::ShaderStages::VERTEX_FRAGMENT,
-                ty: wgpu::BindingType::Buffer {
-                    ty: wgpu::BufferBindingType::Uniform,
-                    has_dynamic_offset: camera_dynamic_offset,
-                    min_binding_size: camera_min.flatten(),
-                },
-                count: None,
-            },
-            wgpu::BindGroupLayoutEntry {
-                binding: 1,
-                visibility: wgpu::ShaderStages::VERTEX,
-                ty: wgpu::BindingType::Buffer {
-                    ty: wgpu::BufferBindingType::Storage { read_only: true },
-                    has_dynamic_offset: false,
-                    min_binding_size: None,
-                },
-                count: None,
-            },
-        ],
-    });
-    let pl = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-        label: Some(label),
-        bind_group_layouts: &[Some(&layout)],
-        immediate_size: 0,
-    });
-    let pipeline = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
-        label: Some(label),
-        layout: Some(&pl),
-        vertex: wgpu::VertexState {
-            module: &module,
-            entry_point: Some("vs_main"),
-            compilation_options: Default::default(),
-            buffers: &[Some(wgpu::VertexBufferLayout {
-                array_stride: std::mem::size_of::<Vertex>() as u64,
-                step_mode: wgpu::VertexStepMode::Vertex,
-                attributes: &wgpu::vertex_attr_array![0 => Float32x3, 1 => Float32x3, 2 => Float32x3],
-            })],
-        },
-        primitive: wgpu::PrimitiveState {
-            topology: wgpu::PrimitiveTopology::TriangleList,
-            cull_mode: None,
-            ..Default::default()
-        },
-        depth_stencil: Some(wgpu::DepthStencilState {
-            format: wgpu::TextureFormat::Depth32Float,
-            depth_write_enabled: Some(true),
-            depth_compare: Some(wgpu::CompareFunction::Less),
-            stencil: Default::default(),
-            bias: Default::default(),
-        }),
-        multisample: Default::default(),
-        fragment: Some(wgpu::FragmentState {
-            module: &module,
-            entry_point: Some(fs_entry),
-            compilation_options: Default::default(),
-            targets,
-        }),
-        multiview_mask: None,
-        cache: None,
-    });
-    (pipeline, layout)
-}
-
-/// The render pipeline, built once per device.
-pub struct Renderer {
-    pipeline: wgpu::RenderPipeline,
-    layout: wgpu::BindGroupLayout,
-    /// The depth-only batch pipeline ([`super::depth`]), built on first use.
-    pub(super) depth: std::sync::OnceLock<super::depth::DepthPipeline>,
-}
 
 impl Renderer {
     /// Builds the pipeline.
@@ -324,16 +135,9 @@ impl Renderer {
         // Every texture and buffer first, in their own scope: an out-of-memory error ends here, before anything
         // is submitted or mapped.
         let (bind, textures, zbuf, staging) = ctx.checked("allocate render targets", || {
-            let cam_buf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                label: Some("render camera"),
-                contents: bytemuck::bytes_of(&cam),
-                usage: wgpu::BufferUsages::UNIFORM,
-            });
-            let obj_buf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                label: Some("render objects"),
-                contents: bytemuck::cast_slice(&objects),
-                usage: wgpu::BufferUsages::STORAGE,
-            });
+            let cam_buf = ctx.buffer_init("render camera", bytemuck::bytes_of(&cam), wgpu::BufferUsages::UNIFORM);
+            let obj_buf =
+                ctx.buffer_init("render objects", bytemuck::cast_slice(&objects), wgpu::BufferUsages::STORAGE);
             let bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
                 label: Some("render bind"),
                 layout: &self.layout,
@@ -442,7 +246,7 @@ impl Renderer {
                     extent,
                 );
             }
-            ctx.queue.submit([enc.finish()]);
+            ctx.submit([enc.finish()]);
             let mut planes: Vec<Vec<u8>> = Vec::new();
             for (buf, padded, bpp) in &staging {
                 let raw: Vec<u8> = crate::gpu::buffer::map_read(ctx, buf, "render download")?;
@@ -484,20 +288,6 @@ pub fn render_bytes(width: u32, height: u32) -> Option<u64> {
     let device = px.checked_mul(per_px)?.checked_add(staging)?;
     let host = staging.checked_add(px.checked_mul(28 + 39)?)?;
     device.checked_add(host)
-}
-
-/// The size checks every render entry point shares: each side in 1..= the device's texture limit. Returns the
-/// subject of a size error, "render size W×H".
-pub(super) fn check_render_dims(ctx: &GpuContext, width: u32, height: u32) -> Result<String> {
-    let max_dim = ctx.device.limits().max_texture_dimension_2d;
-    let what = format!("render size {width}×{height}");
-    if width == 0 || height == 0 || width > max_dim || height > max_dim {
-        return Err(Error::invalid(
-            what,
-            format!("each side must be in 1..={max_dim} px (the device's texture limit)"),
-        ));
-    }
-    Ok(what)
 }
 
 /// Refuses a render size before anything is allocated: 0, above the device's texture limit, or needing more

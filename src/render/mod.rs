@@ -6,12 +6,14 @@
 //! ([`check_render_size`], [`depth_batch_bytes`]) before it allocates, and turns a device out-of-memory error
 //! into an error.
 
+mod common;
 pub mod cpu;
 pub mod depth;
 pub mod mesh;
 
+pub use common::{GpuMesh, Renderer};
 pub use depth::depth_batch_bytes;
-pub use mesh::{check_render_size, render_bytes, GpuMesh, RenderItem, RenderOptions, Renderer};
+pub use mesh::{check_render_size, render_bytes, RenderItem, RenderOptions};
 
 /// What one render produced, row-major, `width × height` pixels.
 #[derive(Clone, Debug, PartialEq)]

@@ -4,7 +4,8 @@
 
 use super::optim::MomentState;
 use crate::nets::burn_net::BurnMember;
-use crate::nets::weights::{read_safetensors, write_safetensors, MemberWeights, StateDict, Tensor};
+use crate::nets::state_dict::{StateDict, Tensor};
+use crate::nets::weights::{read_safetensors, write_safetensors, MemberWeights};
 use crate::{Error, Result};
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -46,7 +47,7 @@ pub fn save(
     meta.insert("posemble.train.step".to_string(), step.to_string());
     meta.insert(
         "posemble.train.adam_time".to_string(),
-        serde_json::to_string(&times).map_err(super::trainer::json_err)?,
+        serde_json::to_string(&times).map_err(|e| Error::invalid("JSON", e.to_string()))?,
     );
     meta.insert("posemble.train.config".to_string(), config_json.to_string());
     let tmp = path.with_extension("safetensors.tmp");

@@ -7,7 +7,7 @@
 //! The render is made exact by an RQ decomposition K_crop₂ₓ₂ = U·Q (U upper triangular with a positive diagonal,
 //! Q a 2-D rotation): it uses intrinsics U with K_crop's principal point, and the pose turned about the camera z
 //! axis by Q (R' = Q_z·R, t' = Q_z·t), so that pixel = U·Q·(x/z, y/z) + c = K_crop·(x/z, y/z, 1). The renderer
-//! honours skew and samples pixel centres at integer coordinates (shaders/render/mesh.wgsl maps image u to NDC
+//! honours skew and samples pixel centres at integer coordinates (src/render/mesh.wgsl maps image u to NDC
 //! 2(u + ½)/W − 1), which is SurfEmb's convention (its projection maps [−½, W − ½] to NDC), so K_crop needs no
 //! shift.
 //!

@@ -246,7 +246,7 @@ fn batch_loss(
     Ok((l_mask, l_nce))
 }
 
-pub(crate) fn json_err(e: serde_json::Error) -> Error {
+fn json_err(e: serde_json::Error) -> Error {
     Error::invalid("JSON", e.to_string())
 }
 

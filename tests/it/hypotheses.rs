@@ -15,10 +15,10 @@ use posemble::geometry::rotation::geodesic_angle_rad;
 use posemble::hypotheses::cpu::{generate_cpu, score_cpu};
 use posemble::hypotheses::estimator::refine_depth_rendered;
 use posemble::hypotheses::generate::{generate_gpu, status};
+use posemble::hypotheses::refine::gpu::GpuObjectives;
 use posemble::hypotheses::refine::{
     refine_depth, refine_poses, Objective, RefineBackend, RefineImages, RefineProblem, RefineSurface,
 };
-use posemble::hypotheses::refine_gpu::GpuObjectives;
 use posemble::hypotheses::score::score_gpu;
 use posemble::hypotheses::{
     estimate, estimate_with_depth, DepthCrop, DetectionInput, EstimatorConfig, MemberModel, ObjectModel,
@@ -87,7 +87,7 @@ fn random_grid(rng: &mut CounterRng, side: usize, k_s: Intrinsics) -> Grid {
 fn fused_logsumexp_matches_the_f64_reference() {
     let mut rng = CounterRng::new(common::seed("logz_gpu"), [0; 3]);
     let k_s = Intrinsics::new(100.0, 100.0, 10.0, 10.0).expect("K");
-    let grid = random_grid(&mut rng, 11, k_s); // 121 cells: two workgroups
+    let grid = random_grid(&mut rng, 25, k_s); // 625 cells: two workgroups of 512, partly filled vec4 lanes
     let m = 1000; // not a multiple of the 64-key tile
     let keys: Vec<f32> = (0..m * EMB_DIM).map(|_| (rng.next_normal() * 0.8) as f32).collect();
     let pts: Vec<[f32; 3]> = (0..m).map(|_| [rng.next_f32(), rng.next_f32(), rng.next_f32()]).collect();
@@ -109,7 +109,7 @@ fn fused_logsumexp_matches_the_f64_reference() {
     let cpu = logz_cpu(&item);
     for (c, ref_v) in cpu.iter().enumerate() {
         for it in 0..2 {
-            let g = gpu[it * 121 + c];
+            let g = gpu[it * 625 + c];
             // f32 dot products of magnitude ~10 and 1000-term sums: 1e-4 absolute.
             assert!((g[0] as f64 - ref_v[0]).abs() < 1e-4, "cell {c}: {} vs {}", g[0], ref_v[0]);
             assert!((g[1] as f64 - ref_v[1]).abs() < 1e-4, "cell {c}: {} vs {}", g[1], ref_v[1]);

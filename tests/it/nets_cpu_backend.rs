@@ -322,7 +322,7 @@ fn cpu_backend_matches_wgsl_and_reference_at_quarter_and_eighth_width() {
         member(seed, 2, 0.125, 256, Kind::BnPerturbed),
         member(seed, 3, 0.125, 64, Kind::Trained),
     ];
-    assert!(4 * 3 > CPU_CHUNK_CROPS);
+    const { assert!(4 * 3 > CPU_CHUNK_CROPS) };
     let at = |res| Case { label: "w<=1/4", members: &members, res, objs: &[1, 1, 0], wgsl: &[2, 3], seed };
     at(64).forward();
     at(32).rotation_ensemble();

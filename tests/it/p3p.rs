@@ -104,14 +104,14 @@ fn gpu_true_pose_among_solutions_and_agrees_with_cpu() {
     assert!(matched as f64 >= 0.999 * gpu_total as f64, "solution agreement {matched}/{gpu_total}");
 }
 
-/// The compensated arithmetic the f32 polish stands on (shaders/hypotheses/p3p.wgsl: two-sum, Dekker's two-product,
+/// The compensated arithmetic the f32 polish stands on (src/hypotheses/lambda_twist.wgsl: two-sum, Dekker's two-product,
 /// double-f32 add and multiply), run on the device on fresh random inputs spanning 12 decades and checked against
 /// f64: two-sum and two-product must be exact (hi + lo equals the exact result, which f64 holds), the double-f32
 /// add and multiply within 2⁻⁴⁴ relative. Slots are poisoned with NaN first. Without the `p3p_opaque` guards
 /// lavapipe's compiler breaks these identities (measured: fma unfused, two-sum wrong half the time).
 #[test]
 fn compensated_arithmetic_is_exact_on_the_device() {
-    const KERNEL: &str = r#"// requires: hypotheses/p3p.wgsl
+    const KERNEL: &str = r#"// requires: hypotheses/lambda_twist.wgsl
 struct Problem { bearings: array<vec4<f32>, 3>, points: array<vec4<f32>, 3>, }
 struct Solution { rt: array<vec4<f32>, 3>, }
 struct Params { n: u32, groups_x: u32, opaque_zero: u32, _pad1: u32, }

@@ -1,4 +1,4 @@
-//! Every .wgsl under shaders/ is listed in `posemble::gpu::shaders::ALL` and passes naga's validator.
+//! Every .wgsl under src/ is listed in `posemble::gpu::shaders::ALL` and passes naga's validator.
 
 use std::path::Path;
 
@@ -15,13 +15,13 @@ fn wgsl_files(dir: &Path, out: &mut Vec<String>, root: &Path) {
 
 #[test]
 fn every_shader_file_is_embedded() {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("shaders");
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
     let mut files = Vec::new();
     wgsl_files(&root, &mut files, &root);
     files.sort();
     let mut listed: Vec<String> = posemble::gpu::shaders::ALL.iter().map(|(p, _)| p.to_string()).collect();
     listed.sort();
-    assert_eq!(files, listed, "shaders/ and gpu::shaders::ALL disagree");
+    assert_eq!(files, listed, "src/ and gpu::shaders::ALL disagree");
     for (p, src) in posemble::gpu::shaders::ALL {
         let on_disk = std::fs::read_to_string(root.join(p)).expect("read shader");
         assert_eq!(&on_disk, src, "{p}: embedded source differs from the file");

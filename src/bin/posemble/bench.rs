@@ -42,6 +42,9 @@ pub struct BenchArgs {
     /// (default 10; quick 0).
     #[arg(long)]
     pub goal_members: Option<usize>,
+    /// Detections per image of the transfer rows, comma-separated, each 1..=256 (default 1,4,16; quick 1,4).
+    #[arg(long, value_delimiter = ',')]
+    pub detections: Vec<usize>,
     /// A models folder (its first object is benchmarked; default: the shipped LM-O object 5).
     #[arg(long)]
     pub models: Option<PathBuf>,
@@ -86,6 +89,9 @@ pub fn bench(a: &BenchArgs) -> Result<Value> {
             limits::check_members("--goal-members", g)?;
         }
         cfg.goal_members = g;
+    }
+    if !a.detections.is_empty() {
+        cfg.detections = a.detections.clone();
     }
     cfg.nets = !a.no_nets;
     cfg.cpu_nets = !a.no_cpu_nets;

@@ -334,6 +334,7 @@ fn check_synth_args(scenes: u32, images: u32, min_obj: u32, max_obj: u32, width:
     Ok(())
 }
 
+/// The shipped T-LESS-like models folder (the default of every `--models`).
 pub fn default_models() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/models/tless_like")
 }
@@ -446,6 +447,7 @@ fn render(model: &Path, camera: &Path, pose_path: &Path, out: &Path) -> Result<V
     }))
 }
 
+/// Writes a synthetic BOP dataset from `models_dir` into `out`; the JSON summary `posemble synth` prints.
 pub fn synth(models_dir: &Path, out: &Path, cfg: &SynthConfig) -> Result<Value> {
     let models = ModelSet::load(models_dir)?;
     let ctx = GpuContext::new()?;

@@ -10,7 +10,8 @@
 //! a Lightning run. The same input gives the same bytes.
 
 use super::{MAX_PICKLE_BYTES, MAX_STORAGE_BYTES};
-use crate::nets::weights::{MemberWeights, StateDict, EMB_DIM};
+use crate::nets::state_dict::StateDict;
+use crate::nets::weights::{MemberWeights, EMB_DIM};
 use crate::{Error, Result};
 use std::collections::{BTreeMap, HashMap};
 use std::io::Write;

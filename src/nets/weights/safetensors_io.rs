@@ -1,7 +1,7 @@
 //! safetensors files: read (float32, float64 and `num_batches_tracked` int64) and written (float32) with a header in
 //! a fixed key order, so that the same tensors always give the same bytes.
 
-use super::{StateDict, Tensor};
+use crate::nets::state_dict::{StateDict, Tensor};
 use crate::{Error, Result};
 use std::collections::BTreeMap;
 use std::path::Path;

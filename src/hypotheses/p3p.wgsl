@@ -1,4 +1,4 @@
-// requires: hypotheses/p3p.wgsl
+// requires: hypotheses/lambda_twist.wgsl
 // Batch P3P: one invocation per problem; four solution slots (rows of [R | t]) plus a count per problem.
 // Dispatched on a 2-D grid (src/gpu/split.rs): linear workgroup = wg.y * num_workgroups.x + wg.x.
 

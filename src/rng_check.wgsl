@@ -1,4 +1,4 @@
-// requires: common/rng.wgsl
+// requires: rng.wgsl
 // Writes draws first..first+n of one stream (u32 and f32) so tests can hold the WGSL RNG against src/rng.rs.
 
 struct Params {

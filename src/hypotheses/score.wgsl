@@ -7,13 +7,6 @@
 // q̄_u'·k_j − log Z_u' over V. score = mask/(n ln 2) + coord/(|V| ln m); −∞ when V is empty or the hypothesis was
 // pruned. Out: (score, mask term, coord term, |V|).
 
-struct Params {
-    n_items: u32,
-    _pad0: u32,
-    _pad1: u32,
-    _pad2: u32,
-}
-
 // Largest grid the workgroup z-buffer holds: 74 × 74 cells (a 224 crop down-sampled by 3).
 const MAX_CELLS: u32 = 5476u;
 const WG: u32 = 256u;
@@ -25,7 +18,7 @@ const WG: u32 = 256u;
 @group(0) @binding(4) var<storage, read> points: array<vec4<f32>>;
 @group(0) @binding(5) var<storage, read> hyps: array<Hyp>;
 @group(0) @binding(6) var<storage, read_write> scores: array<vec4<f32>>;
-@group(0) @binding(7) var<uniform> params: Params;
+@group(0) @binding(7) var<uniform> params: BatchParams;
 
 var<workgroup> zb: array<atomic<u32>, MAX_CELLS>;
 var<workgroup> red_mask: array<f32, WG>;
@@ -35,7 +28,7 @@ var<workgroup> keep: u32;
 
 // (cell index or 0xffffffff when outside the grid, depth key: 0 for z ≤ 0, else the z bits with the top bit set).
 fn project(r: mat3x3<f32>, t: vec3<f32>, it: Item, j: u32) -> vec2<u32> {
-    let p = r * points[it.key_off + j].xyz + t;
+    let p = r * points[it.point_off + j].xyz + t;
     if p.z == 0.0 {
         return vec2<u32>(0xffffffffu, 0u);
     }
@@ -127,13 +120,13 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
     var nv = 0u;
     for (var c = lid; c < n; c += WG) {
         let v = atomicLoad(&zb[c]);
-        let terms = cells[it.cell_off + c].terms;
+        let cell = cells[it.cell_off + c];
         if v >= 1u && v <= it.m {
-            sm += terms.x;
+            sm += cell.l_plus;
             sc += coord_term(it, c, v - 1u);
             nv += 1u;
         } else {
-            sm += terms.y;
+            sm += cell.l_minus;
         }
     }
     red_mask[lid] = sm;

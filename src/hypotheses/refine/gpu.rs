@@ -1,13 +1,14 @@
-//! The refinement objective and gradient on the GPU (shaders/hypotheses/refine.wgsl): items' images (queries and
+//! The refinement objective and gradient on the GPU (refine.wgsl): items' images (queries and
 //! log Z per pixel) and visible surfaces (points, keys) uploaded once, then any number of evaluations per dispatch,
 //! each (item, θ). The host computes R = exp(\[ω\]×)·R0 and J_l(ω) in f64 and passes them in f32; per-point terms
 //! are summed in workgroup memory (`partial`), then across workgroups (`finish`). The f64 reference is
 //! [`Objective::eval`].
 
-use super::refine::{left_jacobian, Objective};
+use super::objective::{left_jacobian, Objective};
 use crate::correspondence::EMB_DIM;
 use crate::geometry::rotation::matrix_from_rotvec;
-use crate::gpu::launch::dispatch;
+use crate::gpu::buffer::read_buffers;
+use crate::gpu::launch::{self, Bind, Groups};
 use crate::gpu::pipeline::Binding;
 use crate::gpu::{GpuBuffer, GpuContext};
 use crate::{Error, Result};
@@ -19,23 +20,54 @@ pub const PTS_PER_GROUP: usize = 2048;
 /// An item record (`struct Problem` in the kernel).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
-struct GpuProblem {
-    /// img_off (pixels), res, pt_off, n_pts.
-    u: [u32; 4],
+pub(crate) struct GpuProblem {
+    /// First pixel of the item's image (4 vec4 per pixel).
+    img_off: u32,
+    /// Crop side, px.
+    res: u32,
+    /// First surface point.
+    pt_off: u32,
+    /// Surface points.
+    n_pts: u32,
     /// fx, fy, cx, cy.
     k: [f32; 4],
+}
+
+/// The uniform block (`struct Params` in the kernel).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
+pub(crate) struct RefineParams {
+    n_evals: u32,
+    /// Chunks per evaluation (grid x of `partial`).
+    n_chunks: u32,
+    _pad0: u32,
+    _pad1: u32,
 }
 
 /// One evaluation (`struct Eval`).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
-struct GpuEval {
+pub(crate) struct GpuEval {
     /// Rows of [R | t].
     rt: [[f32; 4]; 3],
     /// Rows of J_l(ω).
     jl: [[f32; 4]; 3],
-    /// problem, pad.
-    u: [u32; 4],
+    /// The problem (item) evaluated.
+    problem: u32,
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
+}
+
+/// The Rust twins of refine.wgsl's structs.
+pub(crate) fn gpu_twins() -> Vec<crate::gpu::layout::TwinLayout> {
+    use crate::gpu::layout::gpu_twin;
+    let f = "hypotheses/refine/gpu.wgsl";
+    vec![
+        gpu_twin!(GpuProblem, f, "Problem", [img_off, res, pt_off, n_pts, k]),
+        gpu_twin!(GpuEval, f, "Eval", [rt, jl, problem, _pad0, _pad1, _pad2]),
+        gpu_twin!(RefineParams, f, "Params", [n_evals, n_chunks, _pad0, _pad1]),
+    ]
 }
 
 /// Bytes of the three item-sized uploads of one objective: image (64 B per pixel), points (16 B), keys (48 B).
@@ -98,7 +130,10 @@ impl GpuObjectives {
                 return Err(Error::shape(format!("refine objective item {i}"), &[res, res], &[o.images.logz.len()]));
             }
             recs.push(GpuProblem {
-                u: [(image.len() / 4) as u32, res as u32, points.len() as u32, n as u32],
+                img_off: (image.len() / 4) as u32,
+                res: res as u32,
+                pt_off: points.len() as u32,
+                n_pts: n as u32,
                 k: [o.k.fx as f32, o.k.fy as f32, o.k.cx as f32, o.k.cy as f32],
             });
             for p in 0..res * res {
@@ -157,7 +192,10 @@ impl GpuObjectives {
             evs.push(GpuEval {
                 rt: [row(&r, 0, th[3]), row(&r, 1, th[4]), row(&r, 2, th[5])],
                 jl: [row(&jl, 0, 0.0), row(&jl, 1, 0.0), row(&jl, 2, 0.0)],
-                u: [*item as u32, 0, 0, 0],
+                problem: *item as u32,
+                _pad0: 0,
+                _pad1: 0,
+                _pad2: 0,
             });
         }
         let n = requests.len();
@@ -177,27 +215,24 @@ impl GpuObjectives {
             Uniform,
         ];
         let bufs = [
-            &self.problems.buffer,
-            &self.image.buffer,
-            &self.points.buffer,
-            &self.keys.buffer,
-            &evals.buffer,
-            &partials.buffer,
-            &result.buffer,
+            Bind::whole(&self.problems.buffer),
+            Bind::whole(&self.image.buffer),
+            Bind::whole(&self.points.buffer),
+            Bind::whole(&self.keys.buffer),
+            Bind::whole(&evals.buffer),
+            Bind::whole(&partials.buffer),
+            Bind::whole(&result.buffer),
         ];
-        let params = [n as u32, self.n_chunks as u32, 0, 0];
+        let params = RefineParams { n_evals: n as u32, n_chunks: self.n_chunks as u32, _pad0: 0, _pad1: 0 };
+        // Both passes and the readback in one submission.
+        let mut enc = launch::encoder(ctx, "refine objective");
         let k = ctx.pipelines.kernel(&ctx.device, "hypotheses/refine partial", src, "partial", &layout);
-        dispatch(
-            ctx,
-            &k,
-            "refine objective partial",
-            &bufs,
-            bytemuck::cast_slice(&params),
-            (self.n_chunks as u32, n as u32),
-        )?;
+        let grid = Groups::Xy(self.n_chunks as u32, n as u32);
+        launch::record(ctx, &mut enc, &k, "refine objective partial", &bufs, &params, grid)?;
         let k = ctx.pipelines.kernel(&ctx.device, "hypotheses/refine finish", src, "finish", &layout);
-        dispatch(ctx, &k, "refine objective finish", &bufs, bytemuck::cast_slice(&params), (n as u32, 1))?;
-        let out = result.read(ctx)?;
+        launch::record(ctx, &mut enc, &k, "refine objective finish", &bufs, &params, Groups::Xy(n as u32, 1))?;
+        let got = read_buffers(ctx, enc, &[(&result.buffer, result.bytes())], "refine objective")?;
+        let out: Vec<[f32; 4]> = bytemuck::pod_collect_to_vec(&got[0]);
         (0..n)
             .map(|e| {
                 let (a, b) = (out[2 * e], out[2 * e + 1]);

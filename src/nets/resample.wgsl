@@ -15,8 +15,8 @@ struct Params {
     out_img_stride: u32,
     out_c_offset: u32,
     img_base: u32,
+    _pad0: u32,
     _pad1: u32,
-    _pad2: u32,
 }
 
 @group(0) @binding(0) var<storage, read> x: array<f32>;

@@ -22,8 +22,11 @@ struct Eval {
     rt: array<vec4<f32>, 3>,
     // Rows of J_l(ω) in xyz.
     jl: array<vec4<f32>, 3>,
-    // (problem, 0, 0, 0).
-    u: vec4<u32>,
+    // The problem (item) evaluated.
+    problem: u32,
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
 }
 
 struct Params {
@@ -111,7 +114,7 @@ fn partial(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index
     var acc_b = vec4<f32>(0.0);
     if e < params.n_evals {
         let ev = evals[e];
-        let pb = problems[ev.u.x];
+        let pb = problems[ev.problem];
         let end = min((chunk + 1u) * PTS_PER_GROUP, pb.n_pts);
         for (var i = chunk * PTS_PER_GROUP + lid; i < end; i += WG) {
             let t = point_terms(pb, ev, i);
@@ -163,7 +166,7 @@ fn finish(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index)
     }
     if lid == 0u && e < params.n_evals {
         let ev = evals[e];
-        let n = f32(problems[ev.u.x].n_pts);
+        let n = f32(problems[ev.problem].n_pts);
         let sc = -0.5 / n;
         let m = fin_a[0].yzw;
         // J_lᵀ m: column j of J_l dotted with m.

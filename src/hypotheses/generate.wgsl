@@ -1,4 +1,4 @@
-// requires: correspondence/batch.wgsl, common/rng.wgsl, hypotheses/p3p.wgsl
+// requires: correspondence/batch.wgsl, rng.wgsl, hypotheses/lambda_twist.wgsl
 // One invocation per hypothesis h of an item (grid x = hypothesis tile, y = item): its four draws (cell, sample)
 // → bearings K_s⁻¹(x, y, 1) of the cell centres and the samples' model points; P3P on the first three; the
 // solution chosen by the 4th correspondence's reprojection error (mode 0) or at random as SurfEmb does (mode 1,
@@ -6,20 +6,12 @@
 // dist_2d_min·side, z_min < t_z < z_max with z = fx_s·d/(side·{20, 0.5}), and every first-three sample facing the
 // camera, (R n)·(R X + t) < 0. Status: 0 kept, 1 invalid draw, 2 no P3P solution, 3 spread, 4 depth, 5 facing.
 
-struct Params {
-    n_items: u32,
-    groups_x: u32,
-    // 0, set by the host; P3P's compensated arithmetic reads it (see p3p_opaque in p3p.wgsl).
-    opaque_zero: u32,
-    _pad2: u32,
-}
-
 @group(0) @binding(0) var<storage, read> items: array<Item>;
 @group(0) @binding(1) var<storage, read> draws: array<vec2<u32>>;
 @group(0) @binding(2) var<storage, read> points: array<vec4<f32>>;
 @group(0) @binding(3) var<storage, read> normals: array<vec4<f32>>;
 @group(0) @binding(4) var<storage, read_write> hyps: array<Hyp>;
-@group(0) @binding(5) var<uniform> params: Params;
+@group(0) @binding(5) var<uniform> params: BatchParams;
 
 fn cell_xy(c: u32, side: u32) -> vec2<f32> {
     return vec2<f32>(f32(c % side), f32(c / side));
@@ -55,7 +47,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
             return;
         }
         px[k] = cell_xy(dr.x, it.side);
-        xs[k] = points[it.key_off + dr.y].xyz;
+        xs[k] = points[it.point_off + dr.y].xyz;
         ys[k] = normalize(vec3<f32>((px[k].x - it.k.z) / it.k.x, (px[k].y - it.k.w) / it.k.y, 1.0));
     }
     let res = p3p_solve(ys[0], ys[1], ys[2], xs[0], xs[1], xs[2]);
@@ -96,7 +88,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
     } else {
         for (var k = 0u; k < 3u; k++) {
             let dr = draws[g * 4u + k];
-            let nrm = r * normals[it.key_off + dr.y].xyz;
+            let nrm = r * normals[it.point_off + dr.y].xyz;
             if !(dot(nrm, r * xs[k] + t) < 0.0) {
                 status = 5u;
             }
