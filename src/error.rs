@@ -47,6 +47,16 @@ pub enum Error {
     /// No usable GPU adapter (with the fix spelled out).
     #[error("no GPU adapter: {0}")]
     NoAdapter(String),
+    /// Another error of the library, with what was being done when it happened (the source is kept, not
+    /// flattened to text, so callers can still match on it).
+    #[error("{what}: {source}")]
+    Context {
+        /// What was being done (e.g. "detection 3 member 1").
+        what: String,
+        /// The error.
+        #[source]
+        source: Box<Error>,
+    },
     /// A GPU operation failed (device request, buffer mapping, validation).
     #[error("GPU {op}: {msg}")]
     Gpu {
@@ -76,6 +86,17 @@ impl Error {
     /// A shape error.
     pub fn shape(what: impl Into<String>, expected: &[usize], got: &[usize]) -> Self {
         Error::Shape { what: what.into(), expected: expected.to_vec(), got: got.to_vec() }
+    }
+    /// This error with what was being done when it happened.
+    pub fn context(self, what: impl Into<String>) -> Self {
+        Error::Context { what: what.into(), source: Box::new(self) }
+    }
+    /// The innermost error under any [`Error::Context`] layers.
+    pub fn root(&self) -> &Error {
+        match self {
+            Error::Context { source, .. } => source.root(),
+            e => e,
+        }
     }
     /// A GPU error.
     pub fn gpu(op: impl Into<String>, msg: impl Into<String>) -> Self {

@@ -62,9 +62,9 @@ pub(super) fn pipeline_rows(
     let mut engine = Engine::new(ctx, models, MemberSource::Simulated(sim), ec)?;
     engine.estimate(rgb, k, &[*det], None)?; // warm-up: pipelines compiled, not measured
                                              // Stage rows: each kernel on its own.
-    engine.config.estimator.profile_stages = true;
+    engine.estimator_config_mut().profile_stages = true;
     let p = engine.estimate_frame(1, rgb, k, &[*det], None)?.timings;
-    engine.config.estimator.profile_stages = false;
+    engine.estimator_config_mut().profile_stages = false;
     // Whole pipeline, the normal path.
     let r = engine.estimate_frame(1, rgb, k, &[*det], None)?;
     let t = r.timings;

@@ -171,7 +171,7 @@ pub fn evaluate(
     let mut gpu_meshes: BTreeMap<u32, GpuMesh> = BTreeMap::new();
     for m in &models.models {
         let em = ErrorModel::new(&m.mesh, &m.info)
-            .map_err(|e| Error::invalid(format!("{} obj {}", models_dir.display(), m.id), e.to_string()))?;
+            .map_err(|e| e.context(format!("{} obj {}", models_dir.display(), m.id)))?;
         err_models.insert(m.id, em);
         if let Some((ctx, _)) = gpu {
             gpu_meshes.insert(m.id, GpuMesh::new(ctx, &m.mesh, &format!("obj {}", m.id))?);

@@ -2,10 +2,10 @@
 //! statistics, with the key-net adaptor refinement uses and the per-detection RNG ids.
 
 use super::{
-    normalised_points, Detection, DetectionDebug, DetectionResult, Engine, ImageResult, MemberSource, StageTimings,
+    normalised_points, Detection, DetectionDebug, DetectionResult, DetectionSkip, Engine, ImageResult, MemberSource,
+    StageTimings,
 };
 use crate::correspondence::pool::pack_outputs;
-use crate::correspondence::simulated::{simulate_net_output, SimulatedConfig};
 use crate::correspondence::{NetOutput, EMB_DIM};
 use crate::ensemble::{ensemble_stats, MemberPose};
 use crate::geometry::crop::SquareCrop;
@@ -14,6 +14,7 @@ use crate::gpu::GpuContext;
 use crate::hypotheses::{self, DetectionInput, KeyFn, MemberModel, ObjectModel};
 use crate::io::bop::DepthImage;
 use crate::nets;
+use crate::nets::simulated::{simulate_net_output, SimulatedConfig};
 use crate::render::{RenderItem, RenderOptions};
 use crate::{Error, Intrinsics, Pose, Result};
 use std::collections::BTreeMap;
@@ -114,16 +115,16 @@ impl Engine<'_> {
         let mut crops_rgb: Vec<Vec<u8>> = vec![Vec::new(); detections.len()];
         for (i, d) in detections.iter().enumerate() {
             if let Some(why) = d.degenerate_box_reason() {
-                results[i].reason = Some(why);
+                results[i].reason = Some(DetectionSkip::DegenerateBox(why));
                 continue;
             }
             if !self.objects.contains_key(&d.obj_id) {
-                results[i].reason = Some(format!("obj_id {} is not one of the engine's objects", d.obj_id));
+                results[i].reason = Some(DetectionSkip::UnknownObject { obj_id: d.obj_id });
                 continue;
             }
             if matches!(self.source, MemberSource::Simulated(_)) {
                 let Some(gt) = d.gt_pose else {
-                    results[i].reason = Some("the simulated ensemble needs the detection's true pose".into());
+                    results[i].reason = Some(DetectionSkip::NoTruePose);
                     continue;
                 };
                 if let Err(why) = self.simulated_pose_problem(d.obj_id, &gt) {
@@ -137,7 +138,7 @@ impl Engine<'_> {
                     results[i].crop = Some(c);
                     runnable.push(i);
                 }
-                Err(e) => results[i].reason = Some(format!("no crop: {e}")),
+                Err(e) => results[i].reason = Some(DetectionSkip::NoCrop(e.to_string())),
             }
         }
         timings.crop_s = t.elapsed().as_secs_f64();
@@ -337,11 +338,11 @@ impl Engine<'_> {
             let obj = &self.objects[&r.detection.obj_id];
             let poses: Vec<MemberPose> = r.member_poses.iter().map(|(_, m)| *m).collect();
             if poses.len() < 2.max(self.config.stats.ddof + 1) {
-                r.reason = Some(format!("{} of {n_members} members gave a pose: too few for statistics", poses.len()));
+                r.reason = Some(DetectionSkip::TooFewMemberPoses { with_pose: poses.len(), members: n_members });
             } else {
                 match ensemble_stats(&poses, &obj.symmetries, &self.config.stats) {
                     Ok(s) => r.ensemble = Some(s),
-                    Err(e) => r.reason = Some(format!("ensemble statistics: {e}")),
+                    Err(e) => r.reason = Some(DetectionSkip::Statistics(e.to_string())),
                 }
             }
             if self.config.keep_debug {

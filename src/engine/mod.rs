@@ -12,14 +12,15 @@
 
 mod frame;
 pub mod limits;
+mod outcome;
 mod result;
 pub mod runner;
 mod simulated;
 
+pub use outcome::DetectionSkip;
 pub use result::{Detection, DetectionDebug, DetectionResult, ImageResult, StageTimings};
 pub use simulated::SimulatedEnsemble;
 
-use crate::correspondence::simulated::FourierKeys;
 use crate::correspondence::{SurfaceInput, SurfaceSet};
 use crate::ensemble::StatsConfig;
 use crate::geometry::crop::CropConfig;
@@ -27,6 +28,7 @@ use crate::geometry::Symmetries;
 use crate::gpu::GpuContext;
 use crate::hypotheses::EstimatorConfig;
 use crate::io::models::ModelSet;
+use crate::nets::simulated::FourierKeys;
 use crate::nets::{self, key_net::normalize_points};
 use crate::render::{GpuMesh, Renderer};
 use crate::{Error, Result};
@@ -149,8 +151,10 @@ pub struct Engine<'g> {
     /// Every object's surface samples, normals and member keys on the device (object order: `objects`' keys),
     /// uploaded once here and bound by every image's batch.
     surfaces: SurfaceSet,
-    /// The settings.
-    pub config: EngineConfig,
+    /// The settings; only the per-call ones can change after `new` ([`Engine::estimator_config_mut`],
+    /// [`Engine::stats_config_mut`], [`Engine::set_keep_debug`]): crops, surface samples and their seed shaped
+    /// what `new` prepared.
+    config: EngineConfig,
 }
 
 /// Model points (mm, f32) normalised by the bounding sphere, as the key net takes them.
@@ -263,6 +267,26 @@ impl<'g> Engine<'g> {
             .collect();
         let surfaces = SurfaceSet::new(ctx, &inputs)?;
         Ok(Engine { ctx, renderer, source, objects, surfaces, config })
+    }
+
+    /// The settings the engine was built with (and the per-call ones as changed since).
+    pub fn config(&self) -> &EngineConfig {
+        &self.config
+    }
+
+    /// The estimator settings, read on every call (hypotheses, refinement, seed, profiling).
+    pub fn estimator_config_mut(&mut self) -> &mut EstimatorConfig {
+        &mut self.config.estimator
+    }
+
+    /// The ensemble-statistics settings, read on every call.
+    pub fn stats_config_mut(&mut self) -> &mut StatsConfig {
+        &mut self.config.stats
+    }
+
+    /// Keep per-detection debug data (crop, member outputs, hypothesis scores) from the next call on.
+    pub fn set_keep_debug(&mut self, keep: bool) {
+        self.config.keep_debug = keep;
     }
 
     /// The GPU context.

@@ -69,7 +69,7 @@ pub struct DetectionResult {
     /// Symmetry-aligned mean and standard deviations (None with fewer poses than the statistics need).
     pub ensemble: Option<EnsembleStats>,
     /// Why something is missing (no crop, too few member poses…).
-    pub reason: Option<String>,
+    pub reason: Option<super::DetectionSkip>,
     /// Debug data, when asked for.
     pub debug: Option<DetectionDebug>,
 }

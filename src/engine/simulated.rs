@@ -1,11 +1,11 @@
 //! The simulated member source: stand-in networks whose outputs are faked from a render at the true pose, kept
 //! apart from the engine so the trained-network path reads without it.
 
-use super::Engine;
+use super::{DetectionSkip, Engine};
 use crate::Pose;
 
 /// A stand-in for trained networks (there are no trained weights in the repository): each member's query image is
-/// its own random smooth key function ([`FourierKeys`](crate::correspondence::simulated::FourierKeys)) evaluated at
+/// its own random smooth key function ([`FourierKeys`](crate::nets::simulated::FourierKeys)) evaluated at
 /// the true surface point under each pixel, plus Gaussian noise σ and a fraction of wrong correspondences; mask
 /// logits come from the true visible mask. It therefore needs each detection's true pose
 /// ([`Detection::gt_pose`](super::Detection::gt_pose)). Results are labelled SIMULATED.
@@ -41,16 +41,13 @@ impl Default for SimulatedEnsemble {
 impl Engine<'_> {
     /// Why the simulated source cannot render `obj_id` at its true pose `gt` (a pose the renderer refuses:
     /// its model centre not in front of the camera), as a detection's reason.
-    pub(super) fn simulated_pose_problem(&self, obj_id: u32, gt: &Pose) -> std::result::Result<(), String> {
+    pub(super) fn simulated_pose_problem(&self, obj_id: u32, gt: &Pose) -> std::result::Result<(), DetectionSkip> {
         let Some(o) = self.objects.get(&obj_id) else { return Ok(()) };
         let z_mm = gt.transform_vec(&o.mesh.center_mm).z;
         if z_mm > 0.0 {
             Ok(())
         } else {
-            Err(format!(
-                "the true pose puts the model's centre behind the camera (z = {z_mm:.1} mm): the simulated ensemble \
-                 cannot render it"
-            ))
+            Err(DetectionSkip::TruePoseBehindCamera { z_mm })
         }
     }
 }

@@ -30,7 +30,6 @@
 //! it over the GT crops of a BOP split.
 
 use crate::calibration::ucs::{ucs, Ucs, DEFAULT_UCS_STEP};
-use crate::correspondence::simulated::FourierKeys;
 use crate::correspondence::EMB_DIM;
 use crate::engine::runner::{image_detections, run_images, DetectionSource};
 use crate::engine::{frame_id, Detection, DetectionResult, Engine, MemberSource};
@@ -38,6 +37,7 @@ use crate::geometry::mesh::Sphere;
 use crate::io::bop::BopDataset;
 use crate::io::models::ModelSet;
 use crate::nets::key_net::normalize_points;
+use crate::nets::simulated::FourierKeys;
 use crate::render::{RenderItem, RenderOptions};
 use crate::{Error, Pose, Result};
 use serde::Serialize;
@@ -438,7 +438,7 @@ impl QueryCalibration {
         result: &DetectionResult,
     ) -> Result<bool> {
         let Some(crop) = result.crop else {
-            self.skip(result.reason.clone().unwrap_or_else(|| "no crop".into()));
+            self.skip(result.reason.as_ref().map_or_else(|| "no crop".into(), |r| r.to_string()));
             return Ok(false);
         };
         let debug = result.debug.as_ref().ok_or_else(|| {
@@ -501,18 +501,20 @@ pub fn query_calibration_run(
         return Err(Error::invalid("max_detections", "must be ≥ 1"));
     }
     let cfg = QueryCalibrationConfig {
-        ddof: engine.config.stats.ddof,
+        ddof: engine.config().stats.ddof,
         max_pixels: run.max_pixels,
         ..QueryCalibrationConfig::new(engine.members())
     };
     let mut acc = QueryCalibration::new(cfg)?;
-    let saved = engine.config;
-    engine.config.keep_debug = true;
-    engine.config.estimator.n_hyp = 1;
-    engine.config.estimator.refine = false;
-    engine.config.estimator.depth_refine = false;
+    let (saved_est, saved_debug) = (engine.config().estimator, engine.config().keep_debug);
+    engine.set_keep_debug(true);
+    let est = engine.estimator_config_mut();
+    est.n_hyp = 1;
+    est.refine = false;
+    est.depth_refine = false;
     let r = run_over(engine, models, ds, run, &mut acc);
-    engine.config = saved;
+    *engine.estimator_config_mut() = saved_est;
+    engine.set_keep_debug(saved_debug);
     r?;
     acc.finish()
 }

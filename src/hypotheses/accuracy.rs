@@ -9,10 +9,10 @@
 //! as failed with infinite error.
 
 use super::estimator::{estimate, DetectionInput, EstimatorConfig, MemberModel, ObjectModel};
-use crate::correspondence::simulated::{simulate_net_output, FourierKeys, SimulatedConfig};
 use crate::correspondence::NetOutput;
 use crate::geometry::rotation::geodesic_angle_rad;
 use crate::gpu::GpuContext;
+use crate::nets::simulated::{simulate_net_output, FourierKeys, SimulatedConfig};
 use crate::render::{GpuMesh, RenderItem, RenderOptions, Renderer};
 use crate::rng::CounterRng;
 use crate::{Intrinsics, Mesh, Pose, Result};

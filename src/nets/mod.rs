@@ -38,6 +38,7 @@ pub mod key_net;
 pub mod query_net;
 pub mod resample;
 pub mod rotate;
+pub mod simulated;
 pub mod state_dict;
 pub mod torch_ckpt;
 pub mod weights;

@@ -204,7 +204,7 @@ impl QueryNet {
     /// Uploads a member's query net, folding BatchNorm (eps 1e-5) into the encoder's convolutions. The member's
     /// tensors are checked against its widths first ([`MemberWeights::check_shape`]).
     pub fn upload(ctx: &GpuContext, m: &MemberWeights, label: &str) -> Result<Self> {
-        let shape = m.check_shape().map_err(|e| Error::invalid(label, e.to_string()))?;
+        let shape = m.check_shape().map_err(|e| e.context(label))?;
         let e = &m.encoder;
         let conv1 = GpuConv::upload(ctx, &e.conv1.folded(), &format!("{label}.conv1"))?;
         let mut blocks = Vec::new();

@@ -135,7 +135,7 @@ impl Renderer {
             per_submission.min(poses_within_budget(ctx.memory_budget_bytes, width, height, poses.len()));
         for (i, p) in poses.iter().enumerate() {
             p.validate(crate::geometry::pose::FILE_R_ORTHONORMAL_TOL)
-                .map_err(|e| Error::invalid(format!("depth batch pose {i}"), e.to_string()))?;
+                .map_err(|e| e.context(format!("depth batch pose {i}")))?;
         }
         let n_px = width as usize * height as usize;
         let in_front: Vec<bool> = poses.iter().map(|p| p.transform_vec(&mesh.center_mm).z > 0.0).collect();

@@ -98,7 +98,7 @@ impl Renderer {
         for (i, it) in items.iter().enumerate() {
             it.pose
                 .validate(crate::geometry::pose::FILE_R_ORTHONORMAL_TOL)
-                .map_err(|e| Error::invalid(format!("render item {i} pose"), e.to_string()))?;
+                .map_err(|e| e.context(format!("render item {i} pose")))?;
             if it.instance_id == 0 {
                 return Err(Error::invalid(format!("render item {i}"), "instance id 0 is reserved for the background"));
             }

@@ -255,12 +255,15 @@ fn a_zero_width_detection_gets_an_accurate_reason() {
     let r = e.estimate_frame(1, &rgb, &k, &dets, None).expect("estimate");
     assert_eq!(r.detections.len(), 3);
     for (i, (got, want)) in r.detections.iter().zip(&dets).take(2).enumerate() {
-        let reason = got.reason.as_deref().unwrap_or("");
+        let Some(posemble::engine::DetectionSkip::DegenerateBox(reason)) = &got.reason else {
+            panic!("{i}: {:?}", got.reason)
+        };
         assert!(reason.contains("width or height") && !reason.contains("true pose"), "{i}: {reason}");
         assert_eq!(got.detection, *want);
     }
     // The usable box still gets the engine's own reason (the simulated source needs the true pose).
-    assert!(r.detections[2].reason.as_deref().unwrap_or("").contains("true pose"));
+    assert_eq!(r.detections[2].reason, Some(posemble::engine::DetectionSkip::NoTruePose));
+    assert!(r.detections[2].reason.as_ref().is_some_and(|s| s.to_string().contains("true pose")));
 }
 
 // ------------------------------------------------------------------------------------------------ item 17: resume

@@ -177,7 +177,7 @@ fn same_seed_same_poses_and_bad_detections_get_reasons() {
     assert_eq!(poses(&a), poses(&b), "same seed, same poses");
     assert!(a.detections[0].pose().is_some());
     for (i, what) in [(1, "obj_id 99"), (2, "no crop"), (3, "true pose")] {
-        let r = a.detections[i].reason.as_deref().unwrap_or("");
+        let r = a.detections[i].reason.as_ref().map(|r| r.to_string()).unwrap_or_default();
         assert!(r.contains(what), "detection {i}: {r}");
         assert!(a.detections[i].pose().is_none());
     }
@@ -195,7 +195,7 @@ fn same_seed_same_poses_and_bad_detections_get_reasons() {
 fn debug_view_of_one_detection_has_every_panel() {
     let (det, k, rgb) = first_gt_detection();
     let mut e = engine(2, 0.1, 0.0, 4);
-    e.config.keep_debug = true;
+    e.set_keep_debug(true);
     let r = e.estimate(&rgb, &k, &[det], None).expect("run");
     let d = &r.detections[0];
     let view = posemble::debug::detection_view(&e, "test".into(), d, Vec::new(), "no curves").expect("view");

@@ -9,7 +9,6 @@ use nalgebra::{SVector, Vector3};
 use posemble::correspondence::cpu::{logz_cpu, sample_cpu};
 use posemble::correspondence::logz::logz_gpu;
 use posemble::correspondence::sample::{rng_check_gpu, sample_gpu};
-use posemble::correspondence::simulated::{simulate_net_output, FourierKeys, SimulatedConfig};
 use posemble::correspondence::{downsample, BatchItem, CellTerms, GpuBatch, Grid, NetOutput, SelectMode, EMB_DIM};
 use posemble::geometry::rotation::geodesic_angle_rad;
 use posemble::hypotheses::cpu::{generate_cpu, score_cpu};
@@ -23,6 +22,7 @@ use posemble::hypotheses::score::score_gpu;
 use posemble::hypotheses::{
     estimate, estimate_with_depth, DepthCrop, DetectionInput, EstimatorConfig, MemberModel, ObjectModel,
 };
+use posemble::nets::simulated::{simulate_net_output, FourierKeys, SimulatedConfig};
 use posemble::render::{GpuMesh, RenderItem, RenderOptions};
 use posemble::rng::CounterRng;
 use posemble::{Intrinsics, Pose};
@@ -306,7 +306,8 @@ fn empty_mask_all_zero_queries_and_bad_input_give_clear_results() {
     let r = estimate(ctx(), renderer(), &object, &mm, &[det(q, l)], &cfg).expect("estimate");
     let e = &r.items[0][0];
     assert!(e.pose.is_none() && e.score == f64::NEG_INFINITY);
-    assert!(e.reason.as_deref().unwrap_or("").contains("empty mask"), "{:?}", e.reason);
+    assert_eq!(e.reason, Some(posemble::hypotheses::estimator::NoPose::NoCellWeight));
+    assert!(e.reason.as_ref().is_some_and(|r| r.to_string().contains("empty mask")), "{:?}", e.reason);
     assert!(e.refined.is_none());
     // All-zero queries with a full mask: a uniform correspondence distribution; any result, no panic, finite counts.
     let zq: &'static [f32] = Box::leak(vec![0.0f32; 224 * 224 * 12].into_boxed_slice());

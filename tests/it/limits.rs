@@ -182,10 +182,15 @@ fn simulated_detection_behind_the_camera_gets_a_reason_and_the_image_goes_on() {
         gt_pose: Some(pose_at(z_mm)),
     };
     let r = engine.estimate(&image, &k, &[det(400.0), det(-400.0)], None).expect("the image is not aborted");
-    let behind = r.detections[1].reason.as_deref().unwrap_or("");
+    let behind = r.detections[1].reason.as_ref().map(|r| r.to_string()).unwrap_or_default();
     assert!(behind.contains("behind the camera"), "{behind}");
+    assert!(matches!(r.detections[1].reason, Some(posemble::engine::DetectionSkip::TruePoseBehindCamera { .. })));
     assert!(r.detections[1].members.is_empty());
-    assert!(r.detections[0].reason.as_deref().is_none_or(|s| !s.contains("behind")), "{:?}", r.detections[0].reason);
+    assert!(
+        r.detections[0].reason.as_ref().is_none_or(|s| !s.to_string().contains("behind")),
+        "{:?}",
+        r.detections[0].reason
+    );
     assert_eq!(r.detections[0].members.len(), 2, "the detection in front ran");
     // A depth image of another size than the RGB image is an error that says both sizes.
     let depth = posemble::io::bop::DepthImage::new(80, 60, vec![0.0; 80 * 60]).expect("depth");

@@ -170,9 +170,9 @@ fn through_the_engine_with_the_simulated_source() {
     // p̂ = 0 below ½ and 1 from ½ on, A = 0.25, UCS = 0. This holds only if the keys and the visible pixels
     // rebuilt here are exactly the engine's.
     let mut e = sim_engine(&models, 3, 0.0, 0.0);
-    let before = (e.config.keep_debug, e.config.estimator.n_hyp, e.config.estimator.refine);
+    let before = (e.config().keep_debug, e.config().estimator.n_hyp, e.config().estimator.refine);
     let r = query_calibration_run(&mut e, &models, &ds, &all).expect("run");
-    assert_eq!(before, (e.config.keep_debug, e.config.estimator.n_hyp, e.config.estimator.refine), "restored");
+    assert_eq!(before, (e.config().keep_debug, e.config().estimator.n_hyp, e.config().estimator.refine), "restored");
     assert_eq!(r.detections + r.detections_skipped, crops, "{:?}", r.skip_examples);
     assert!(r.detections >= 2 && r.pixels_seen > 0);
     assert_eq!(r.pixels_used as u64, r.pixels_seen, "under the cap every pixel is kept");

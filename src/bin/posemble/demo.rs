@@ -242,7 +242,7 @@ pub fn demo(a: &DemoArgs) -> Result<Value> {
     // Debug view of detection 0 with the dataset-level reliability curves.
     let mset = ModelSet::load(dataset.join("models"))?;
     let mut eng = engine.build(ctx, &mset)?;
-    eng.config.keep_debug = true;
+    eng.set_keep_debug(true);
     let ds = BopDataset::open(&dataset, "test")?;
     let (scene_id, im_id, det, _) = debug_detection(&eng, &ds, &DetectionSource::GtCrops, 0)?;
     let png = a.out.join("debug_view.png");

@@ -263,7 +263,7 @@ pub fn infer_run(a: &InferArgs, eval: bool) -> Result<InferOutput> {
     let models = ModelSet::load(&mdir)?;
     let opts = a.engine.normalised();
     let mut engine = opts.build(ctx, &models)?;
-    engine.config.estimator.depth_refine = a.depth;
+    engine.estimator_config_mut().depth_refine = a.depth;
     let cfg = RunConfig {
         dataset: a.dataset.clone(),
         split: a.test_split.clone(),
@@ -271,7 +271,7 @@ pub fn infer_run(a: &InferArgs, eval: bool) -> Result<InferOutput> {
         out: a.out.clone(),
         max_images: a.max_images,
         use_depth: a.depth,
-        fingerprint: opts.fingerprint(&engine.config),
+        fingerprint: opts.fingerprint(engine.config()),
     };
     let label = engine.source().label();
     eprintln!("posemble: {} ensemble of {} members on {}", label, engine.members(), ctx.info.name);
@@ -550,7 +550,7 @@ pub fn debug(a: &DebugArgs) -> Result<Value> {
     }
     opts.quick |= opts.res.is_none() && opts.simulated;
     let mut engine = opts.build(ctx, &models)?;
-    engine.config.keep_debug = true;
+    engine.set_keep_debug(true);
     let ds = BopDataset::open(&a.dataset, &a.test_split)?;
     let source = a.detections.clone().map_or(DetectionSource::GtCrops, DetectionSource::File);
     let (scene_id, im_id, det, all) = debug_detection(&engine, &ds, &source, a.detection)?;

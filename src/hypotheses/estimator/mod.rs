@@ -8,6 +8,7 @@
 //! together, one GPU dispatch per step (or in f64 on the host, [`RefineBackend::Cpu`]). Depth refinement (§4.11)
 //! is optional. [`estimate`] / [`estimate_with_depth`] are the same for one object with host outputs.
 
+mod outcome;
 mod refine_stage;
 mod select;
 
@@ -18,7 +19,6 @@ use super::score::record_score;
 use crate::correspondence::logz::record_logz;
 use crate::correspondence::pool::{pack_outputs, validate_output};
 use crate::correspondence::sample::record_sample;
-use crate::correspondence::simulated::FourierKeys;
 use crate::correspondence::{GpuBatch, NetOutput, PooledItem, SelectMode, SurfaceInput, SurfaceSet, SAMPLE_STREAM};
 use crate::gpu::buffer::read_buffers;
 use crate::gpu::launch;
@@ -28,6 +28,7 @@ use crate::rng::CounterRng;
 use crate::{Error, Intrinsics, Pose, Result};
 use std::time::Instant;
 
+pub use outcome::{DepthNote, NoPose, RefineNote};
 pub use refine_stage::{logz_image, refine_depth_rendered};
 pub use select::{
     local_step_problem, select_best, HYPOTHESIS_ROTATION_TOL, REFINE_MAX_ROTATION_RAD,
@@ -35,16 +36,10 @@ pub use select::{
 };
 
 /// Keys of arbitrary surface points (refinement needs keys of the rendered visible surface): SIREN for trained
-/// members, [`FourierKeys`] for the simulated source.
+/// members, `nets::simulated::FourierKeys` for the simulated source.
 pub trait KeyFn: Sync {
     /// m × 12 keys of `points_mm` (model frame).
     fn keys(&self, points_mm: &[[f32; 3]]) -> Vec<f32>;
-}
-
-impl KeyFn for FourierKeys {
-    fn keys(&self, points_mm: &[[f32; 3]]) -> Vec<f32> {
-        FourierKeys::keys(self, points_mm)
-    }
 }
 
 /// The object every detection of a call shows.
@@ -168,9 +163,9 @@ pub struct MemberEstimate {
     /// Counts.
     pub counts: Counts,
     /// Why there is no pose.
-    pub reason: Option<String>,
-    /// What refinement did, or why it did not run.
-    pub refine_note: Option<String>,
+    pub reason: Option<NoPose>,
+    /// Why there is no refined pose (None when refinement is off or it succeeded).
+    pub refine_note: Option<RefineNote>,
     /// BFGS report of the refinement.
     pub refine_report: Option<BfgsReport>,
     /// Every scored hypothesis (pose, score), when [`EstimatorConfig::keep_hypotheses`]; else empty.
@@ -179,7 +174,7 @@ pub struct MemberEstimate {
     /// The depth-refined pose (None when off, without depth, or failed; `depth_note` says why).
     pub depth_refined: Option<Pose>,
     /// Why depth refinement did not run or failed.
-    pub depth_note: Option<String>,
+    pub depth_note: Option<DepthNote>,
 }
 
 /// Stage timings of one call, seconds (GPU stages include waiting for the queue). The per-kernel times are
@@ -298,7 +293,7 @@ pub fn estimate_with_depth(
             return Err(Error::shape(format!("detection {di} outputs"), &[members.len()], &[det.outputs.len()]));
         }
         for (mi, out) in det.outputs.iter().enumerate() {
-            validate_output(out).map_err(|e| Error::invalid(format!("detection {di} member {mi}"), e.to_string()))?;
+            validate_output(out).map_err(|e| e.context(format!("detection {di} member {mi}")))?;
         }
     }
     if detections.is_empty() {

@@ -7,7 +7,7 @@
 //!   submission, one readback;
 //! - BFGS: all items in lockstep ([`refine_poses`]), one evaluation dispatch per step.
 
-use super::{EstimatorConfig, ImageInputs, MemberEstimate, ObjectModel, Timings};
+use super::{DepthNote, EstimatorConfig, ImageInputs, MemberEstimate, ObjectModel, RefineNote, Timings};
 use crate::correspondence::logz::record_logz;
 use crate::correspondence::{pool::pack_outputs, SAMPLE_STREAM};
 use crate::correspondence::{GpuBatch, NetOutput, PooledItem, SelectMode, SurfaceInput, SurfaceSet, EMB_DIM};
@@ -150,7 +150,7 @@ pub(super) fn refine_all(
         for (slot, est) in out[di].iter_mut().enumerate() {
             match est.pose {
                 Some(p) => slots.push((slot, p)),
-                None => est.refine_note = Some("no pose to refine".into()),
+                None => est.refine_note = Some(RefineNote::NoPose),
             }
         }
         if slots.is_empty() {
@@ -164,7 +164,7 @@ pub(super) fn refine_all(
                     let v = unproject_visible(&depth, res, &d.input.k_crop, &pose);
                     if v.is_empty() {
                         out[di][slot].refine_note =
-                            Some("refinement skipped: the initial pose shows no surface in the crop".into());
+                            Some(RefineNote::Skipped("the initial pose shows no surface in the crop".into()));
                     } else {
                         visible.push((di, slot, pose, v));
                     }
@@ -172,7 +172,7 @@ pub(super) fn refine_all(
             }
             Err(e) => {
                 for (slot, _) in slots {
-                    out[di][slot].refine_note = Some(format!("refinement skipped: visible surface render: {e}"));
+                    out[di][slot].refine_note = Some(RefineNote::Skipped(format!("visible surface render: {e}")));
                 }
             }
         }
@@ -213,7 +213,7 @@ pub(super) fn refine_all(
         Ok(l) => l,
         Err(e) => {
             for (di, slot, _, _) in &visible {
-                out[*di][*slot].refine_note = Some(format!("refinement skipped: log-partition images: {e}"));
+                out[*di][*slot].refine_note = Some(RefineNote::Skipped(format!("log-partition images: {e}")));
             }
             timings.refine_s = t.elapsed().as_secs_f64();
             return Ok(());
@@ -255,11 +255,11 @@ pub(super) fn refine_all(
             Ok((p, rep)) => {
                 match super::local_step_problem(initial, &p, diameter) {
                     None => est.refined = Some(p),
-                    Some(why) => est.refine_note = Some(format!("refinement rejected: {why}")),
+                    Some(why) => est.refine_note = Some(RefineNote::Rejected(why)),
                 }
                 est.refine_report = Some(rep);
             }
-            Err(e) => est.refine_note = Some(format!("refinement skipped: {e}")),
+            Err(e) => est.refine_note = Some(RefineNote::Skipped(e.to_string())),
         }
     }
     timings.refine_s = t.elapsed().as_secs_f64();
@@ -279,7 +279,7 @@ pub(super) fn depth_refine_all(
     for (di, det) in inputs.detections.iter().enumerate() {
         let Some(d) = det.depth.as_ref() else {
             for est in out[di].iter_mut() {
-                est.depth_note = Some("no depth for this detection".into());
+                est.depth_note = Some(DepthNote::NoDepth);
             }
             continue;
         };
@@ -287,7 +287,7 @@ pub(super) fn depth_refine_all(
         for (slot, est) in out[di].iter_mut().enumerate() {
             match est.refined.or(est.pose) {
                 Some(base) => slots.push((slot, base)),
-                None => est.depth_note = Some("no pose to refine".into()),
+                None => est.depth_note = Some(DepthNote::NoPose),
             }
         }
         let bases: Vec<Pose> = slots.iter().map(|(_, b)| *b).collect();
@@ -305,8 +305,8 @@ pub(super) fn depth_refine_all(
             });
             match r {
                 Ok(Some(p)) => est.depth_refined = Some(p),
-                Ok(None) => est.depth_note = Some("no pixel with weight (pose kept, counted as failed)".into()),
-                Err(e) => est.depth_note = Some(format!("depth refinement skipped: {e}")),
+                Ok(None) => est.depth_note = Some(DepthNote::NoWeight),
+                Err(e) => est.depth_note = Some(DepthNote::Skipped(e.to_string())),
             }
         }
     }

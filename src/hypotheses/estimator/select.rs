@@ -1,7 +1,7 @@
 //! Picking each item's best hypothesis from the one readback of the batch, and the checks that keep a refined
 //! pose local. Host code, f64.
 
-use super::Counts;
+use super::{Counts, NoPose};
 use crate::hypotheses::cpu::CpuHyp;
 use crate::hypotheses::generate::status;
 use crate::Pose;
@@ -17,7 +17,7 @@ pub(super) fn is_rotation(p: &Pose) -> bool {
 }
 
 /// Picks the best kept hypothesis of one item: counts, pose, score, reason.
-pub fn select_best(hyps: &[CpuHyp], scores: &[f64]) -> (Counts, Option<(usize, f64)>, Option<String>) {
+pub fn select_best(hyps: &[CpuHyp], scores: &[f64]) -> (Counts, Option<(usize, f64)>, Option<NoPose>) {
     let mut c = Counts { sampled: hyps.len(), ..Default::default() };
     let mut best: Option<(usize, f64)> = None;
     let mut invalid = 0;
@@ -46,15 +46,15 @@ pub fn select_best(hyps: &[CpuHyp], scores: &[f64]) -> (Counts, Option<(usize, f
     let reason = if best.is_some() {
         None
     } else if hyps.is_empty() {
-        Some("no hypotheses requested".to_string())
+        Some(NoPose::NoHypotheses)
     } else if invalid == hyps.len() {
-        Some("no cell has sampling weight (empty mask or all-zero correspondence weights)".to_string())
+        Some(NoPose::NoCellWeight)
     } else if c.solved == 0 {
-        Some("P3P found no pose for any sampled set".to_string())
+        Some(NoPose::NoP3pSolution)
     } else if c.scored == 0 {
-        Some(format!("all {} solved hypotheses were pruned (spread, depth range or facing)", c.solved))
+        Some(NoPose::AllPruned { solved: c.solved })
     } else {
-        Some("no kept hypothesis projects any surface sample into the grid (score −∞)".to_string())
+        Some(NoPose::NoProjection)
     };
     (c, best, reason)
 }

@@ -10,7 +10,7 @@
 //! softmax over surface samples concentrates around the true point, as a trained SurfEmb does. Issue 3's SIREN
 //! keys replace it for real networks.
 
-use super::EMB_DIM;
+use crate::correspondence::EMB_DIM;
 use crate::rng::CounterRng;
 use crate::Result;
 use nalgebra::Vector3;
@@ -114,4 +114,10 @@ pub fn simulate_net_output(
         }
     }
     Ok((q, logits))
+}
+
+impl crate::hypotheses::KeyFn for FourierKeys {
+    fn keys(&self, points_mm: &[[f32; 3]]) -> Vec<f32> {
+        FourierKeys::keys(self, points_mm)
+    }
 }
