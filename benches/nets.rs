@@ -70,7 +70,7 @@ fn conv_once(ctx: &GpuContext, k: ConvKernel, g: &GpuConv, x: &GpuBuffer<f32>, y
         residual: None,
     };
     record_conv(ctx, &mut enc, k, &call).expect("record");
-    ctx.queue.submit([enc.finish()]);
+    ctx.submit([enc.finish()]);
     ctx.wait().expect("wait");
 }
 

@@ -103,6 +103,8 @@ impl BatchItem<'_> {
 }
 
 /// The GPU item record (`struct Item` in src/correspondence/batch.wgsl; same names, same offsets).
+/// Internal: public for the kernel tests and benches only.
+#[doc(hidden)]
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
 pub struct GpuItem {
@@ -139,6 +141,8 @@ pub struct GpuItem {
 }
 
 /// The uniform block of every batch kernel (`struct BatchParams` in src/correspondence/batch.wgsl).
+/// Internal: public for the kernel tests and benches only.
+#[doc(hidden)]
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
 pub struct BatchParams {
@@ -160,6 +164,8 @@ impl BatchParams {
 }
 
 /// One hypothesis as the kernels write it.
+/// Internal: public for the kernel tests and benches only.
+#[doc(hidden)]
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
 pub struct GpuHyp {
@@ -176,6 +182,8 @@ pub struct GpuHyp {
 }
 
 /// The uploaded batch and the buffers its stages write.
+/// Internal: public for the kernel tests and benches only.
+#[doc(hidden)]
 pub struct GpuBatch {
     /// Item table.
     pub items: GpuBuffer<GpuItem>,

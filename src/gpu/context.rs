@@ -53,8 +53,9 @@ pub struct GpuContext {
     pub adapter: wgpu::Adapter,
     /// The device, created with the adapter's own limits.
     pub device: wgpu::Device,
-    /// Its queue.
-    pub queue: wgpu::Queue,
+    /// Its queue; crate-internal so that every submission and upload goes through the counted methods
+    /// ([`GpuContext::submit`], [`GpuContext::write_buffer`]).
+    pub(crate) queue: wgpu::Queue,
     /// The adapter's description.
     pub info: wgpu::AdapterInfo,
     /// The splitting limits (initially the device's).
@@ -224,7 +225,7 @@ impl GpuContext {
         self.counters.read_back(bytes);
     }
 
-    /// The context's transfer totals so far; take the difference of two snapshots with [`GpuCounters::since`].
+    /// The context's transfer totals so far; take the difference of two snapshots with [`GpuCounters::since`](super::GpuCounters::since).
     pub fn counters(&self) -> super::GpuCounters {
         self.counters.snapshot()
     }

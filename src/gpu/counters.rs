@@ -1,5 +1,5 @@
 //! Counted, not guessed: every queue submission, every byte uploaded (buffer creation with contents,
-//! `write_buffer`, uniform blocks) and every readback goes through [`GpuContext`] methods that count it here.
+//! `write_buffer`, uniform blocks) and every readback goes through [`GpuContext`](super::GpuContext) methods that count it here.
 //! Stage code reads a [`GpuCounters`] snapshot before and after its work; the difference is what it cost.
 
 use std::sync::atomic::{AtomicU64, Ordering};

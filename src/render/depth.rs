@@ -100,6 +100,23 @@ impl Renderer {
         self.render_depth_batch_chunked(ctx, mesh, poses, k, width, height, usize::MAX)
     }
 
+    /// [`Renderer::render_depth_batch`] with intrinsics per pose (`ks[i]` for `poses[i]`): the crops of many
+    /// detections of one object in one batch (each layer has its own camera uniform already).
+    pub fn render_depth_batch_per_pose(
+        &self,
+        ctx: &GpuContext,
+        mesh: &GpuMesh,
+        poses: &[Pose],
+        ks: &[Intrinsics],
+        width: u32,
+        height: u32,
+    ) -> Result<Vec<Vec<f32>>> {
+        if ks.len() != poses.len() {
+            return Err(Error::shape("depth batch intrinsics (one per pose)", &[poses.len()], &[ks.len()]));
+        }
+        self.depth_batch(ctx, mesh, poses, ks, width, height, usize::MAX)
+    }
+
     /// [`Renderer::render_depth_batch`] with at most `max_poses_per_submission` poses (≥ 1) per submission (the
     /// device's limits may lower it further): bounds memory, and lets tests split small batches.
     #[allow(clippy::too_many_arguments)]
@@ -113,7 +130,25 @@ impl Renderer {
         height: u32,
         max_poses_per_submission: usize,
     ) -> Result<Vec<Vec<f32>>> {
-        k.validate()?;
+        let ks = vec![*k; poses.len()];
+        self.depth_batch(ctx, mesh, poses, &ks, width, height, max_poses_per_submission)
+    }
+
+    /// The depth batch with one K per pose (`ks.len() == poses.len()`).
+    #[allow(clippy::too_many_arguments)]
+    fn depth_batch(
+        &self,
+        ctx: &GpuContext,
+        mesh: &GpuMesh,
+        poses: &[Pose],
+        ks: &[Intrinsics],
+        width: u32,
+        height: u32,
+        max_poses_per_submission: usize,
+    ) -> Result<Vec<Vec<f32>>> {
+        for (i, k) in ks.iter().enumerate() {
+            k.validate().map_err(|e| e.context(format!("depth batch pose {i} intrinsics")))?;
+        }
         let limits = ctx.device.limits();
         let what = check_render_dims(ctx, width, height)?;
         if max_poses_per_submission == 0 {
@@ -153,7 +188,8 @@ impl Renderer {
         };
         for chunk in drawn.chunks(per_submission) {
             let chunk_poses: Vec<Pose> = chunk.iter().map(|&i| poses[i]).collect();
-            let images = render_chunk(ctx, pipe, mesh, &chunk_poses, k, width, height)?;
+            let chunk_ks: Vec<Intrinsics> = chunk.iter().map(|&i| ks[i]).collect();
+            let images = render_chunk(ctx, pipe, mesh, &chunk_poses, &chunk_ks, width, height)?;
             for (&i, img) in chunk.iter().zip(images) {
                 out[i] = img;
             }
@@ -168,7 +204,7 @@ fn render_chunk(
     pipe: &DepthPipeline,
     mesh: &GpuMesh,
     poses: &[Pose],
-    k: &Intrinsics,
+    ks: &[Intrinsics],
     width: u32,
     height: u32,
 ) -> Result<Vec<Vec<f32>>> {
@@ -176,7 +212,7 @@ fn render_chunk(
     let stride = pipe.camera_stride as usize;
     let mut cameras = vec![0u8; stride * poses.len()];
     let mut objects = Vec::with_capacity(poses.len());
-    for (i, pose) in poses.iter().enumerate() {
+    for (i, (pose, k)) in poses.iter().zip(ks).enumerate() {
         let c_z = pose.transform_vec(&mesh.center_mm).z;
         let (near, far) = clip_planes_mm(c_z - mesh.radius_mm, c_z + mesh.radius_mm);
         let cam = CameraUniform {

@@ -225,7 +225,7 @@ fn run_conv(
         residual: rb.as_ref().map(|b| &b.buffer),
     };
     record_conv(ctx, &mut enc, kernel, &call).expect("record");
-    ctx.queue.submit([enc.finish()]);
+    ctx.submit([enc.finish()]);
     yb.read(ctx).expect("read")
 }
 
@@ -329,7 +329,7 @@ fn run_resample(op: Resample, x: &[f32], c: usize, hw: usize, n_img: usize) -> V
         out_img_stride: c * ho * ho,
     };
     record_resample(ctx, &mut enc, &call).expect("record");
-    ctx.queue.submit([enc.finish()]);
+    ctx.submit([enc.finish()]);
     yb.read(ctx).expect("read")
 }
 
@@ -411,7 +411,7 @@ fn run_rotate(inputs: bool, x: &[f32], n: usize, n_crops: usize, max_binding_byt
     } else {
         rotate::record_rotation_average(ctx, &mut enc, &xb.buffer, &yb.buffer, n, n_crops, &limits).expect("record");
     }
-    ctx.queue.submit([enc.finish()]);
+    ctx.submit([enc.finish()]);
     yb.read(ctx).expect("read")
 }
 

@@ -281,7 +281,7 @@ fn poisoned_forward(net: &QueryNet, ws_ch: usize, res: usize, inputs: &[Vec<f32>
     for (b, &o) in objs.iter().enumerate() {
         net.record_decoder(ctx, &mut enc, ConvKernel::Tiled, &ws, o, b, 1).expect("decoder");
     }
-    ctx.queue.submit([enc.finish()]);
+    ctx.submit([enc.finish()]);
     let out = ws.out.read(ctx).expect("read");
     out.chunks_exact(13 * res * res).map(|c| c.to_vec()).collect()
 }

@@ -307,3 +307,33 @@ fn depth_batch_splits_at_device_limits_and_rejects_bad_input() {
     let e = renderer().render_depth_batch(ctx(), &gm, &[ok, skewed], &k, 64, 48).unwrap_err();
     assert!(e.to_string().contains("pose 1"), "{e}");
 }
+
+#[test]
+fn depth_batch_with_a_k_per_pose_equals_one_batch_per_k_bit_for_bit() {
+    let mesh = posemble::io::ply::read_ply(common::asset("models/lmo/obj_000005.ply")).expect("ply");
+    let gm = GpuMesh::new(ctx(), &mesh, "lmo obj 5").expect("upload");
+    let (w, h) = (64u32, 64u32);
+    let gt = Pose::new(lmo_obj5_gt_pose().r, Vector3::new(0.0, 0.0, 800.0));
+    // Three crops' intrinsics (as three detections' K_crop), two poses each, interleaved.
+    let ks = [
+        Intrinsics::new(300.0, 301.0, 31.5, 30.0).expect("K"),
+        Intrinsics::new(520.0, 515.0, 20.0, 44.0).expect("K"),
+        Intrinsics::new(150.0, 150.0, 33.0, 31.0).expect("K"),
+    ];
+    let shifted = Pose::new(gt.r, gt.t_mm + Vector3::new(15.0, -10.0, 40.0));
+    let poses: Vec<Pose> = (0..6).map(|i| if i % 2 == 0 { gt } else { shifted }).collect();
+    let per_pose_k: Vec<Intrinsics> = (0..6).map(|i| ks[i / 2]).collect();
+    let all = renderer().render_depth_batch_per_pose(ctx(), &gm, &poses, &per_pose_k, w, h).expect("batch");
+    let bits = |v: &[f32]| v.iter().map(|d| d.to_bits()).collect::<Vec<u32>>();
+    for (c, k) in ks.iter().enumerate() {
+        let one = renderer().render_depth_batch(ctx(), &gm, &poses[2 * c..2 * c + 2], k, w, h).expect("one K");
+        for j in 0..2 {
+            assert_eq!(bits(&all[2 * c + j]), bits(&one[j]), "crop {c} pose {j}");
+            assert!(all[2 * c + j].iter().any(|&d| d > 0.0), "crop {c} pose {j}: nothing drawn");
+        }
+    }
+    // The Ks differ, so the images do: the test would not pass by ignoring them.
+    assert_ne!(bits(&all[0]), bits(&all[2]));
+    let e = renderer().render_depth_batch_per_pose(ctx(), &gm, &poses, &per_pose_k[..5], w, h).unwrap_err();
+    assert!(e.to_string().contains("one per pose"), "{e}");
+}

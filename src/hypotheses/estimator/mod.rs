@@ -4,7 +4,7 @@
 //! [`SurfaceSet`] uploaded once per engine; every item of every object goes through the kernels as one batch —
 //! pooling, log Z, sampling, P3P + pruning, scoring — recorded into one encoder, submitted once, with one readback
 //! (hypotheses and scores; the host picks the best, in f64, with the rotation check the kernels cannot make).
-//! Refinement (§4.10, [`refine_stage`]) sets up all items in a few batched calls, then runs every item's BFGS
+//! Refinement (§4.10, `refine_stage.rs`) sets up all items in a few batched calls, then runs every item's BFGS
 //! together, one GPU dispatch per step (or in f64 on the host, [`RefineBackend::Cpu`]). Depth refinement (§4.11)
 //! is optional. [`estimate`] / [`estimate_with_depth`] are the same for one object with host outputs.
 

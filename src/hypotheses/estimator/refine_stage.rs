@@ -1,7 +1,6 @@
 //! Refinement (§4.10) and depth refinement (§4.11) of every item of an image, set up in batched calls:
-//! - visible surfaces: one depth batch per detection (all its members' poses share the crop), unprojected to the
-//!   model frame on the host (the renders are read back: the key functions and the f64 objective take host
-//!   points);
+//! - visible surfaces: one depth batch per object (every layer its detection's K), unprojected to the model frame
+//!   on the host (the renders are read back: the key functions and the f64 objective take host points);
 //! - keys of the visible points: one key-function call per (object, member), over all its items' points;
 //! - log-partition images: one pooled batch over all items (one cell per pixel, each item's S random keys), one
 //!   submission, one readback;
@@ -142,26 +141,27 @@ pub(super) fn refine_all(
     timings: &mut Timings,
 ) -> Result<()> {
     let t = Instant::now();
-    // Visible surfaces: one depth batch per detection.
-    let mut visible: Vec<(usize, usize, Pose, Vec<[f32; 3]>)> = Vec::new();
+    // Visible surfaces: one depth batch per (object, crop side), each layer with its detection's K.
+    // (object, crop side) → (detection, member slot, pose) of every item with a pose.
+    type Wanted = std::collections::BTreeMap<(usize, usize), Vec<(usize, usize, Pose)>>;
+    let mut wanted = Wanted::new();
     for (di, d) in inputs.detections.iter().enumerate() {
-        let obj = &inputs.objects[d.object];
-        let mut slots = Vec::new();
         for (slot, est) in out[di].iter_mut().enumerate() {
             match est.pose {
-                Some(p) => slots.push((slot, p)),
+                Some(p) => wanted.entry((d.object, d.input.outputs[0].res_px)).or_default().push((di, slot, p)),
                 None => est.refine_note = Some(RefineNote::NoPose),
             }
         }
-        if slots.is_empty() {
-            continue;
-        }
-        let res = d.input.outputs[0].res_px;
-        let poses: Vec<Pose> = slots.iter().map(|s| s.1).collect();
-        match renderer.render_depth_batch(ctx, obj.model.mesh, &poses, &d.input.k_crop, res as u32, res as u32) {
+    }
+    let mut visible: Vec<(usize, usize, Pose, Vec<[f32; 3]>)> = Vec::new();
+    for ((object, res), items) in wanted {
+        let poses: Vec<Pose> = items.iter().map(|i| i.2).collect();
+        let ks: Vec<Intrinsics> = items.iter().map(|i| inputs.detections[i.0].input.k_crop).collect();
+        let mesh = inputs.objects[object].model.mesh;
+        match renderer.render_depth_batch_per_pose(ctx, mesh, &poses, &ks, res as u32, res as u32) {
             Ok(depths) => {
-                for ((slot, pose), depth) in slots.into_iter().zip(depths) {
-                    let v = unproject_visible(&depth, res, &d.input.k_crop, &pose);
+                for ((di, slot, pose), depth) in items.into_iter().zip(depths) {
+                    let v = unproject_visible(&depth, res, &inputs.detections[di].input.k_crop, &pose);
                     if v.is_empty() {
                         out[di][slot].refine_note =
                             Some(RefineNote::Skipped("the initial pose shows no surface in the crop".into()));
@@ -171,12 +171,14 @@ pub(super) fn refine_all(
                 }
             }
             Err(e) => {
-                for (slot, _) in slots {
+                for (di, slot, _) in items {
                     out[di][slot].refine_note = Some(RefineNote::Skipped(format!("visible surface render: {e}")));
                 }
             }
         }
     }
+    // Back in (detection, member) order, as the log-partition batch and BFGS take them.
+    visible.sort_by_key(|v| (v.0, v.1));
     // Keys: one call per (object, member) over all its items' points.
     let mut groups: std::collections::BTreeMap<(usize, usize), Vec<usize>> = Default::default();
     for (k, (di, slot, _, _)) in visible.iter().enumerate() {
