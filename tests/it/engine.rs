@@ -276,3 +276,29 @@ fn engine_runs_real_networks_end_to_end() {
     assert_eq!(poses(&a), poses(&b));
     assert!(a.timings.members_s > 0.0);
 }
+
+/// The hypothesis stages are one submission and one readback per image, whatever B and N: with refinement off, an
+/// image costs the simulated source's renders (one submission and four readbacks per detection) plus exactly one
+/// submission and one readback, for B = 1 and 3 detections at N = 2 and 3 members.
+#[test]
+fn hypothesis_batch_is_one_submission_and_one_readback_per_image() {
+    let (good, k, rgb) = first_gt_detection();
+    for n in [2usize, 3] {
+        let mut e = engine(n, 0.3, 0.0, common::seed("counted_batch"));
+        e.estimator_config_mut().refine = false;
+        for b in [1usize, 3] {
+            let dets = vec![good; b];
+            e.estimate_frame(1, &rgb, &k, &dets, None).expect("warm-up");
+            let r = e.estimate_frame(2, &rgb, &k, &dets, None).expect("estimate");
+            assert!(r.detections.iter().all(|d| d.members.len() == n), "N = {n}, B = {b}: every item ran");
+            let g = r.timings.gpu;
+            assert_eq!(g.submissions as usize, b + 1, "N = {n}, B = {b}: {g:?}");
+            assert_eq!(g.readbacks as usize, 4 * b + 1, "N = {n}, B = {b}: {g:?}");
+            // Uploads: at least every item's output block (13 f32 per pixel); read back: every hypothesis + score.
+            let res = e.config().crop.res_px as u64;
+            assert!(g.uploaded_bytes >= (b * n) as u64 * res * res * 13 * 4, "{g:?}");
+            let hyp = e.config().estimator.n_hyp as u64;
+            assert!(g.readback_bytes >= (b * n) as u64 * hyp * (64 + 16), "{g:?}");
+        }
+    }
+}
