@@ -146,13 +146,13 @@ pub fn record_pool(
     )
 }
 
-/// Packs host outputs (per item: res² mask logits, res² × 12 queries) into one outputs buffer's contents, and
-/// returns the offsets of the blocks.
-pub fn pack_outputs(blocks: &[super::NetOutput]) -> Result<(Vec<f32>, Vec<usize>)> {
+/// Checks and packs host outputs (per item: res² mask logits, res² × 12 queries) into one outputs buffer's
+/// contents, and returns the offsets of the blocks; an error names block i as `name(i)`.
+pub fn pack_outputs(blocks: &[super::NetOutput], name: impl Fn(usize) -> String) -> Result<(Vec<f32>, Vec<usize>)> {
     let mut data = Vec::new();
     let mut offsets = Vec::with_capacity(blocks.len());
     for (i, b) in blocks.iter().enumerate() {
-        validate_output(b).map_err(|e| Error::invalid(format!("network output {i}"), e.to_string()))?;
+        validate_output(b).map_err(|e| e.context(name(i)))?;
         offsets.push(data.len());
         data.extend_from_slice(b.mask_logits);
         data.extend_from_slice(b.queries);

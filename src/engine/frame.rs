@@ -290,7 +290,9 @@ impl Engine<'_> {
             .collect();
         if !blocks.is_empty() {
             let t = Instant::now();
-            let (data, offsets) = pack_outputs(&blocks)?;
+            let (data, offsets) = pack_outputs(&blocks, |i| {
+                format!("detection {} member {} output", runnable[i / n_members], i % n_members)
+            })?;
             let device_outputs = GpuBuffer::from_slice(self.ctx, "image outputs", &data)?;
             timings.select_s += t.elapsed().as_secs_f64();
             let dets: Vec<hypotheses::ImageDetection> = runnable

@@ -52,7 +52,7 @@ fn pooling_kernel_matches_the_f64_reference() {
     let outs: Vec<(Vec<f32>, Vec<f32>)> = cases.iter().map(|&(r, _)| outputs(&mut rng, r)).collect();
     let nets: Vec<NetOutput> =
         cases.iter().zip(&outs).map(|(&(r, _), (q, l))| NetOutput { res_px: r, queries: q, mask_logits: l }).collect();
-    let (data, offsets) = pack_outputs(&nets).expect("pack");
+    let (data, offsets) = pack_outputs(&nets, |i| format!("output {i}")).expect("pack");
     let buf = GpuBuffer::from_slice(ctx(), "pool test outputs", &data).expect("upload");
     let surf = surfaces(10);
     let items: Vec<PooledItem> =

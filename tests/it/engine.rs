@@ -283,8 +283,13 @@ fn engine_runs_real_networks_end_to_end() {
 #[test]
 fn hypothesis_batch_is_one_submission_and_one_readback_per_image() {
     let (good, k, rgb) = first_gt_detection();
+    // A context of its own: the counters are per context, and other tests submit on the shared one meanwhile.
+    let own = posemble::gpu::GpuContext::new().expect("GPU");
+    let models = ModelSet::load(dataset().join("models")).expect("models");
     for n in [2usize, 3] {
-        let mut e = engine(n, 0.3, 0.0, common::seed("counted_batch"));
+        let sim =
+            SimulatedEnsemble { members: n, sigma: 0.3, seed: common::seed("counted_batch"), ..Default::default() };
+        let mut e = Engine::new(&own, &models, MemberSource::Simulated(sim), small_config(1)).expect("engine");
         e.estimator_config_mut().refine = false;
         for b in [1usize, 3] {
             let dets = vec![good; b];

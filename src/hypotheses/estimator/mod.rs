@@ -17,7 +17,7 @@ use super::refine::BfgsReport;
 pub use super::refine::RefineBackend;
 use super::score::record_score;
 use crate::correspondence::logz::record_logz;
-use crate::correspondence::pool::{pack_outputs, validate_output};
+use crate::correspondence::pool::pack_outputs;
 use crate::correspondence::sample::record_sample;
 use crate::correspondence::{GpuBatch, NetOutput, PooledItem, SelectMode, SurfaceInput, SurfaceSet, SAMPLE_STREAM};
 use crate::gpu::buffer::read_buffers;
@@ -292,9 +292,6 @@ pub fn estimate_with_depth(
         if det.outputs.len() != members.len() {
             return Err(Error::shape(format!("detection {di} outputs"), &[members.len()], &[det.outputs.len()]));
         }
-        for (mi, out) in det.outputs.iter().enumerate() {
-            validate_output(out).map_err(|e| e.context(format!("detection {di} member {mi}")))?;
-        }
     }
     if detections.is_empty() {
         return Ok(Estimates { items: Vec::new(), timings: Timings::default() });
@@ -308,10 +305,11 @@ pub fn estimate_with_depth(
         }],
     )?;
     let blocks: Vec<NetOutput> = detections.iter().flat_map(|d| d.outputs.iter().copied()).collect();
-    let (data, offsets) = pack_outputs(&blocks)?;
+    let n = members.len();
+    // One pass checks and packs every block; an error names its detection and member.
+    let (data, offsets) = pack_outputs(&blocks, |i| format!("detection {} member {}", i / n, i % n))?;
     let outputs = GpuBuffer::from_slice(ctx, "estimator outputs", &data)?;
     let objects = [ImageObject { model: *object, members: members.to_vec() }];
-    let n = members.len();
     let dets: Vec<ImageDetection> = detections
         .iter()
         .enumerate()

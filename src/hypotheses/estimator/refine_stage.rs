@@ -119,7 +119,7 @@ pub fn logz_image(
     mi: usize,
     detection_id: u32,
 ) -> Result<Vec<f32>> {
-    let (data, _) = pack_outputs(std::slice::from_ref(net))?;
+    let (data, _) = pack_outputs(std::slice::from_ref(net), |_| "log Z image network output".into())?;
     let outputs = GpuBuffer::from_slice(ctx, "log Z image output", &data)?;
     let job = LogzJob {
         out_off: 0,
