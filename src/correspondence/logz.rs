@@ -41,7 +41,5 @@ pub fn record_logz(ctx: &GpuContext, encoder: &mut wgpu::CommandEncoder, batch: 
 
 /// Writes `batch.logz` for every item (one submission).
 pub fn logz_gpu(ctx: &GpuContext, batch: &GpuBatch) -> Result<()> {
-    let mut enc = launch::encoder(ctx, "correspondence log Z");
-    record_logz(ctx, &mut enc, batch)?;
-    launch::submit(ctx, "correspondence log Z", enc)
+    launch::submit_recorded(ctx, "correspondence log Z", |enc| record_logz(ctx, enc, batch))
 }

@@ -43,9 +43,7 @@ pub fn record_sample(ctx: &GpuContext, encoder: &mut wgpu::CommandEncoder, batch
 
 /// Writes `batch.cdf` and `batch.draws` (needs `batch.logz`; one submission).
 pub fn sample_gpu(ctx: &GpuContext, batch: &GpuBatch) -> Result<()> {
-    let mut enc = launch::encoder(ctx, "correspondence sampling");
-    record_sample(ctx, &mut enc, batch)?;
-    launch::submit(ctx, "correspondence sampling", enc)
+    launch::submit_recorded(ctx, "correspondence sampling", |enc| record_sample(ctx, enc, batch))
 }
 
 /// The uniform of src/rng_check.wgsl.

@@ -137,6 +137,17 @@ pub fn submit(ctx: &GpuContext, op: &str, encoder: wgpu::CommandEncoder) -> Resu
     ctx.checked(op, || ctx.submit([encoder.finish()]))
 }
 
+/// A new encoder, `record_into` it, one submission: the single-stage form of every `record_*` stage function.
+pub fn submit_recorded(
+    ctx: &GpuContext,
+    op: &str,
+    record_into: impl FnOnce(&mut wgpu::CommandEncoder) -> Result<()>,
+) -> Result<()> {
+    let mut enc = encoder(ctx, op);
+    record_into(&mut enc)?;
+    submit(ctx, op, enc)
+}
+
 /// [`record`] plus one submission.
 pub fn dispatch<P: bytemuck::Pod>(
     ctx: &GpuContext,

@@ -26,9 +26,7 @@ pub mod status {
 
 /// Writes `batch.hyps` (needs `batch.draws`; one submission).
 pub fn generate_gpu(ctx: &GpuContext, batch: &GpuBatch) -> Result<()> {
-    let mut enc = launch::encoder(ctx, "hypotheses generate");
-    record_generate(ctx, &mut enc, batch)?;
-    launch::submit(ctx, "hypotheses generate", enc)
+    launch::submit_recorded(ctx, "hypotheses generate", |enc| record_generate(ctx, enc, batch))
 }
 
 /// Records the kernel that writes `batch.hyps` (after `batch.draws`) into `encoder`.

@@ -14,9 +14,7 @@ pub const MAX_CELLS: usize = 5476;
 
 /// Writes `batch.scores` (needs `batch.hyps`, `batch.logz`; one submission).
 pub fn score_gpu(ctx: &GpuContext, batch: &GpuBatch) -> Result<()> {
-    let mut enc = launch::encoder(ctx, "hypotheses score");
-    record_score(ctx, &mut enc, batch)?;
-    launch::submit(ctx, "hypotheses score", enc)
+    launch::submit_recorded(ctx, "hypotheses score", |enc| record_score(ctx, enc, batch))
 }
 
 /// Records the kernel that writes `batch.scores` (after `batch.hyps` and `batch.logz`) into `encoder`.

@@ -455,9 +455,7 @@ fn run_batch(
         slots[0] = t.elapsed().as_secs_f64();
         for (k, (rec, op)) in stages.iter().enumerate() {
             let t = Instant::now();
-            let mut e = launch::encoder(ctx, op);
-            rec(ctx, &mut e, &batch)?;
-            launch::submit(ctx, op, e)?;
+            launch::submit_recorded(ctx, op, |e| rec(ctx, e, &batch))?;
             ctx.wait()?;
             slots[k + 1] = t.elapsed().as_secs_f64();
         }
@@ -468,16 +466,18 @@ fn run_batch(
             rec(ctx, &mut enc, &batch)?;
         }
     }
-    let bytes = |b: &wgpu::Buffer| b.size();
     let got = read_buffers(
         ctx,
         enc,
-        &[(&batch.hyps.buffer, bytes(&batch.hyps.buffer)), (&batch.scores.buffer, bytes(&batch.scores.buffer))],
+        &[(&batch.hyps.buffer, batch.hyps.bytes()), (&batch.scores.buffer, batch.scores.bytes())],
         "estimator hypotheses and scores",
     )?;
     timings.batch_s = t_batch.elapsed().as_secs_f64();
     let n_hyp: usize = items.iter().map(|i| i.n_hyp).sum();
-    let hyps: Vec<crate::correspondence::batch::GpuHyp> = bytemuck::pod_collect_to_vec(&got[0]);
-    let scores: Vec<[f32; 4]> = bytemuck::pod_collect_to_vec(&got[1]);
-    Ok((hyps[..n_hyp].to_vec(), scores[..n_hyp].to_vec()))
+    // An empty buffer is 4 bytes (wgpu's minimum), which would collect into one padded element.
+    let mut hyps: Vec<crate::correspondence::batch::GpuHyp> = bytemuck::pod_collect_to_vec(&got[0]);
+    let mut scores: Vec<[f32; 4]> = bytemuck::pod_collect_to_vec(&got[1]);
+    hyps.truncate(n_hyp);
+    scores.truncate(n_hyp);
+    Ok((hyps, scores))
 }
