@@ -7,6 +7,7 @@ use crate::gpu::layout::TwinLayout;
 /// The modules that own twins.
 const SOURCES: &[fn() -> Vec<TwinLayout>] = &[
     crate::gpu::fill::gpu_twins,
+    crate::render::gpu_twins,
     crate::nets::conv::gpu_twins,
     crate::nets::resample::gpu_twins,
     crate::nets::rotate::gpu_twins,

@@ -11,7 +11,7 @@ use crate::ensemble::{ensemble_stats, MemberPose};
 use crate::geometry::crop::SquareCrop;
 use crate::gpu::GpuBuffer;
 use crate::gpu::GpuContext;
-use crate::hypotheses::{self, DetectionInput, KeyFn, MemberModel, ObjectModel};
+use crate::hypotheses::{self, KeyFn, MemberModel, ObjectModel};
 use crate::io::bop::DepthImage;
 use crate::nets;
 use crate::nets::simulated::{simulate_net_output, SimulatedConfig};
@@ -39,6 +39,39 @@ impl KeyFn for NetKeyFn<'_> {
                 // NaN keys make the refinement objective non-finite: refinement then reports itself skipped.
                 log::warn!("key net of member {} failed: {e}", self.member);
                 vec![f32::NAN; points_mm.len() * EMB_DIM]
+            }
+        }
+    }
+}
+
+/// Keys of visible points for many (object, member) passes: the networks run them as one dispatch sequence.
+struct NetBatchKeyFn<'a> {
+    ctx: &'a GpuContext,
+    ensemble: &'a nets::Networks,
+    /// Per surface-set object: (the networks' object index, centre mm, radius mm).
+    objects: Vec<(usize, [f64; 3], f64)>,
+}
+
+impl hypotheses::BatchKeyFn for NetBatchKeyFn<'_> {
+    fn keys_many(&self, jobs: &[hypotheses::VisibleKeyJob]) -> Vec<Vec<f32>> {
+        let points: Vec<Vec<f32>> = jobs
+            .iter()
+            .map(|j| {
+                let (_, c, r) = self.objects[j.object];
+                normalised_points(j.points_mm, c, r)
+            })
+            .collect();
+        let net_jobs: Vec<nets::KeyJob> = jobs
+            .iter()
+            .zip(&points)
+            .map(|(j, p)| nets::KeyJob { member: j.member, object: self.objects[j.object].0, points: p })
+            .collect();
+        match self.ensemble.keys_many(self.ctx, &net_jobs) {
+            Ok(v) => v,
+            Err(e) => {
+                // NaN keys make the refinement objective non-finite: refinement then reports itself skipped.
+                log::warn!("key nets failed: {e}");
+                jobs.iter().map(|j| vec![f32::NAN; j.points_mm.len() * EMB_DIM]).collect()
             }
         }
     }
@@ -146,9 +179,11 @@ impl Engine<'_> {
         // RNG id of each detection, shared by the simulated source and the estimator.
         let det_ids: Vec<u32> = (0..detections.len()).map(|i| hash_u32(&[frame_id, i as u64])).collect();
 
-        // Stage 2: member outputs, [detection][member] = (queries, mask logits).
+        // Stage 2: member outputs. WGSL networks leave them on the device (one buffer, member-major); the CPU
+        // backend and the simulated source make them on the host, [detection][member] = (queries, mask logits).
         let t = Instant::now();
         let mut outputs: Vec<Vec<(Vec<f32>, Vec<f32>)>> = vec![Vec::new(); detections.len()];
+        let mut on_device: Option<nets::ForwardOutput> = None;
         match &self.source {
             MemberSource::Networks { ensemble, object_index, rotation_ensemble } => {
                 let inputs: Vec<Vec<f32>> = runnable
@@ -165,10 +200,19 @@ impl Engine<'_> {
                     .map(|(&i, x)| nets::Crop { object: object_index[&detections[i].obj_id], input: x })
                     .collect();
                 if !crops.is_empty() {
-                    let per_member = ensemble.forward_host(self.ctx, &crops, *rotation_ensemble)?;
-                    for (ci, &i) in runnable.iter().enumerate() {
-                        outputs[i] =
-                            per_member.iter().map(|m| (m[ci].query.clone(), m[ci].mask_logits.clone())).collect();
+                    match ensemble.forward_outputs(self.ctx, &crops, *rotation_ensemble)? {
+                        nets::MemberOutputs::Device(f) => on_device = Some(f),
+                        nets::MemberOutputs::Host(per_member) => {
+                            let mut per_member: Vec<std::vec::IntoIter<nets::CropOutput>> =
+                                per_member.into_iter().map(|m| m.into_iter()).collect();
+                            for &i in &runnable {
+                                outputs[i] = per_member
+                                    .iter_mut()
+                                    .map(|m| m.next().map(|c| (c.query, c.mask_logits)))
+                                    .collect::<Option<_>>()
+                                    .ok_or_else(|| Error::invalid("network outputs", "fewer crops than asked"))?;
+                            }
+                        }
                     }
                 }
             }
@@ -284,27 +328,53 @@ impl Engine<'_> {
                     .collect(),
             })
             .collect();
-        let blocks: Vec<NetOutput> = runnable
-            .iter()
-            .flat_map(|&i| outputs[i].iter().map(|(q, l)| NetOutput { res_px: res, queries: q, mask_logits: l }))
-            .collect();
-        if !blocks.is_empty() {
+        let batch_keys = match &self.source {
+            MemberSource::Networks { ensemble, object_index, .. } => Some(NetBatchKeyFn {
+                ctx: self.ctx,
+                ensemble,
+                objects: self.objects.iter().map(|(id, o)| (object_index[id], o.center_mm, o.radius_mm)).collect(),
+            }),
+            MemberSource::Simulated(_) => None,
+        };
+        if !runnable.is_empty() {
             let t = Instant::now();
-            let (data, offsets) = pack_outputs(&blocks, |i| {
-                format!("detection {} member {} output", runnable[i / n_members], i % n_members)
-            })?;
-            let device_outputs = GpuBuffer::from_slice(self.ctx, "image outputs", &data)?;
+            // The image's outputs on the device and each (runnable detection, member) block's first f32.
+            let (device_outputs, offsets): (GpuBuffer<f32>, Vec<usize>) = match on_device.take() {
+                Some(f) => {
+                    let offsets = (0..runnable.len()).flat_map(|ri| (0..n_members).map(move |m| (ri, m)));
+                    let offsets = offsets.map(|(ri, m)| f.block_offset(m, ri)).collect();
+                    if self.config.keep_debug {
+                        // The debug view shows the outputs: read back for it only.
+                        let per_member = f.read(self.ctx)?;
+                        for (ri, &i) in runnable.iter().enumerate() {
+                            outputs[i] =
+                                per_member.iter().map(|m| (m[ri].query.clone(), m[ri].mask_logits.clone())).collect();
+                        }
+                    }
+                    (f.data, offsets)
+                }
+                None => {
+                    let blocks: Vec<NetOutput> = runnable
+                        .iter()
+                        .flat_map(|&i| {
+                            outputs[i].iter().map(|(q, l)| NetOutput { res_px: res, queries: q, mask_logits: l })
+                        })
+                        .collect();
+                    let (data, offsets) = pack_outputs(&blocks, |i| {
+                        format!("detection {} member {} output", runnable[i / n_members], i % n_members)
+                    })?;
+                    (GpuBuffer::from_slice(self.ctx, "image outputs", &data)?, offsets)
+                }
+            };
             timings.select_s += t.elapsed().as_secs_f64();
             let dets: Vec<hypotheses::ImageDetection> = runnable
                 .iter()
                 .enumerate()
                 .map(|(ri, &i)| hypotheses::ImageDetection {
                     object: object_order[&detections[i].obj_id],
-                    input: DetectionInput {
-                        detection_id: det_ids[i],
-                        k_crop: results[i].crop.expect("cropped").k_crop,
-                        outputs: blocks[ri * n_members..(ri + 1) * n_members].to_vec(),
-                    },
+                    detection_id: det_ids[i],
+                    k_crop: results[i].crop.expect("cropped").k_crop,
+                    res_px: res,
                     out_offsets: offsets[ri * n_members..(ri + 1) * n_members].to_vec(),
                     depth: depth_crops[ri].as_ref().map(|(s, v)| hypotheses::DepthCrop { sensor_mm: s, valid: v }),
                 })
@@ -314,6 +384,7 @@ impl Engine<'_> {
                 objects: &image_objects,
                 outputs: &device_outputs,
                 detections: &dets,
+                batch_keys: batch_keys.as_ref().map(|b| b as &dyn hypotheses::BatchKeyFn),
             };
             let est = hypotheses::estimator::estimate_image(self.ctx, &self.renderer, &inputs, &est_cfg)?;
             timings.add_estimator(&est.timings);

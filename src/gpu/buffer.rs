@@ -135,6 +135,48 @@ pub fn map_read<T: bytemuck::Pod>(ctx: &GpuContext, staging: &wgpu::Buffer, labe
     Ok(out)
 }
 
+/// Byte ranges `(offset, bytes)` of one buffer, read in one submission and one map (each a multiple of 4 bytes).
+pub fn read_ranges(ctx: &GpuContext, src: &wgpu::Buffer, ranges: &[(u64, u64)], label: &str) -> Result<Vec<Vec<u8>>> {
+    let mut total = 0u64;
+    for &(off, bytes) in ranges {
+        if bytes % wgpu::COPY_BUFFER_ALIGNMENT != 0 || off % wgpu::COPY_BUFFER_ALIGNMENT != 0 {
+            return Err(Error::invalid(format!("read {label}"), format!("{bytes} B at {off}: not multiples of 4")));
+        }
+        if off.checked_add(bytes).is_none_or(|end| end > src.size()) {
+            return Err(Error::invalid(format!("read {label}"), format!("{bytes} B at {off} past {} B", src.size())));
+        }
+        total += bytes;
+    }
+    if total == 0 {
+        return Ok(ranges.iter().map(|_| Vec::new()).collect());
+    }
+    let staging = ctx.device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some(&format!("{label} (download)")),
+        size: total,
+        usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+        mapped_at_creation: false,
+    });
+    let mut enc = ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some(label) });
+    let mut at = 0u64;
+    for &(off, bytes) in ranges {
+        if bytes > 0 {
+            enc.copy_buffer_to_buffer(src, off, &staging, at, bytes);
+        }
+        at += bytes;
+    }
+    ctx.checked(label, || ctx.submit([enc.finish()]))?;
+    let all: Vec<u8> = map_read(ctx, &staging, label)?;
+    let mut at = 0usize;
+    Ok(ranges
+        .iter()
+        .map(|&(_, b)| {
+            let v = all[at..at + b as usize].to_vec();
+            at += b as usize;
+            v
+        })
+        .collect())
+}
+
 /// Finishes `encoder` with copies of every `(buffer, bytes)` in `sources` into one staging buffer, submits it
 /// once and maps it once: one round trip for all of a batch's results. Returns each source's bytes.
 pub fn read_buffers(

@@ -15,6 +15,7 @@ pub const ALL: &[(&str, &str)] = &[
     ("hypotheses/generate.wgsl", HYPOTHESES_GENERATE),
     ("hypotheses/score.wgsl", HYPOTHESES_SCORE),
     ("hypotheses/refine/gpu.wgsl", HYPOTHESES_REFINE),
+    ("hypotheses/refine/depth_weights.wgsl", HYPOTHESES_DEPTH_WEIGHTS),
     ("correspondence/batch.wgsl", CORRESPONDENCE_BATCH),
     ("correspondence/logz.wgsl", CORRESPONDENCE_LOGZ),
     ("correspondence/sample.wgsl", CORRESPONDENCE_SAMPLE),
@@ -46,6 +47,8 @@ pub const HYPOTHESES_GENERATE: &str = include_str!("../hypotheses/generate.wgsl"
 pub const HYPOTHESES_SCORE: &str = include_str!("../hypotheses/score.wgsl");
 /// Refinement objective and gradient for a batch of (item, θ) evaluations (partial sums, then across workgroups).
 pub const HYPOTHESES_REFINE: &str = include_str!("../hypotheses/refine/gpu.wgsl");
+/// Depth refinement's pixel weights.
+pub const HYPOTHESES_DEPTH_WEIGHTS: &str = include_str!("../hypotheses/refine/depth_weights.wgsl");
 /// Batch layouts (Item, Cell, Hyp) shared by the correspondence and hypothesis kernels.
 pub const CORRESPONDENCE_BATCH: &str = include_str!("../correspondence/batch.wgsl");
 /// Fused tiled online log-sum-exp of query·key over all keys, per cell.

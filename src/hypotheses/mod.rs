@@ -12,13 +12,15 @@ pub mod refine;
 pub mod score;
 
 pub use estimator::{
-    estimate, estimate_image, estimate_with_depth, DepthCrop, DetectionInput, Estimates, EstimatorConfig,
+    estimate, estimate_image, estimate_with_depth, BatchKeyFn, DepthCrop, DetectionInput, Estimates, EstimatorConfig,
     ImageDetection, ImageInputs, ImageObject, KeyFn, MemberEstimate, MemberModel, ObjectModel, RefineBackend,
+    VisibleKeyJob,
 };
 
 /// The Rust twins of the hypothesis kernels' WGSL structs (tests/it/wgsl_layout.rs checks them against naga).
 pub(crate) fn gpu_twins() -> Vec<crate::gpu::layout::TwinLayout> {
     let mut v = p3p::gpu_twins();
     v.extend(refine::gpu::gpu_twins());
+    v.extend(refine::depth_weights::gpu_twins());
     v
 }

@@ -4,8 +4,8 @@
 //! the engine calls [`Networks`] and never asks which it is.
 
 use super::cpu_backend::CpuEnsemble;
-use super::Crop;
-use super::{CropOutput, Ensemble, MemberWeights};
+use super::{Crop, KeyJob};
+use super::{CropOutput, Ensemble, ForwardOutput, MemberWeights};
 use crate::gpu::GpuContext;
 use crate::Result;
 
@@ -50,6 +50,14 @@ impl NetsBackend {
             NetsBackend::Cpu => "cpu",
         }
     }
+}
+
+/// A forward's outputs where its backend made them.
+pub enum MemberOutputs {
+    /// WGSL: one device buffer, member-major.
+    Device(ForwardOutput),
+    /// CPU backend: `[member][crop]` on the host.
+    Host(Vec<Vec<CropOutput>>),
 }
 
 /// An ensemble's networks on one of the two backends.
@@ -136,6 +144,17 @@ impl Networks {
         }
     }
 
+    /// Every member on every crop, where the backend leaves them: on the device for WGSL (nothing read back), on
+    /// the host for the CPU backend.
+    pub fn forward_outputs(&self, ctx: &GpuContext, crops: &[Crop], rotation_ensemble: bool) -> Result<MemberOutputs> {
+        Ok(match (self, rotation_ensemble) {
+            (Networks::Wgsl(e), true) => MemberOutputs::Device(e.forward_rotation_ensemble_device(ctx, crops)?),
+            (Networks::Wgsl(e), false) => MemberOutputs::Device(e.forward(ctx, crops)?),
+            (Networks::Cpu(e), true) => MemberOutputs::Host(e.forward_rotation_ensemble(crops)?),
+            (Networks::Cpu(e), false) => MemberOutputs::Host(e.forward(crops)?),
+        })
+    }
+
     /// Keys of object `obj`'s surface samples (normalised, n×3) for every member, on the host: `[member]` n×12.
     /// The WGSL backend also keeps them in its device cache ([`Ensemble::cache_keys`]).
     pub fn object_keys(&mut self, ctx: &GpuContext, obj: usize, points: &[f32]) -> Result<Vec<Vec<f32>>> {
@@ -145,6 +164,14 @@ impl Networks {
                 (0..e.len()).map(|m| e.read_cached_keys(ctx, m, obj)).collect()
             }
             Networks::Cpu(e) => (0..e.len()).map(|m| e.keys(m, obj, points)).collect(),
+        }
+    }
+
+    /// Keys of several (member, object, points) jobs, n×12 each: one submission and one readback on WGSL.
+    pub fn keys_many(&self, ctx: &GpuContext, jobs: &[KeyJob]) -> Result<Vec<Vec<f32>>> {
+        match self {
+            Networks::Wgsl(e) => e.keys_many(ctx, jobs),
+            Networks::Cpu(e) => jobs.iter().map(|j| e.keys(j.member, j.object, j.points)).collect(),
         }
     }
 

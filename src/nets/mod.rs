@@ -7,11 +7,12 @@
 //! sorted list of model ids), and surface points normalised by the object's bounding sphere
 //! ([`key_net::normalize_points`]).
 //!
-//! Gives, per member and crop ([`Ensemble::forward`] → [`ForwardOutput`]): a device buffer per member of
-//! `B × 13·H·W` floats where crop b occupies `[b·13HW, (b+1)·13HW)`: first the **mask logits** as an H×W plane
+//! Gives, per member and crop ([`Ensemble::forward`] → [`ForwardOutput`]): one device buffer of `N × B × 13·H·W`
+//! floats where member m's crop b occupies `[(m·B + b)·13HW, (m·B + b + 1)·13HW)`: first the **mask logits** as an H×W plane
 //! (row-major, index `v·W + u`), then the **queries** as H×W×12 (pixel-major, index `(v·W + u)·12 + j`); and, on
 //! request, the same as host vectors ([`CropOutput`]). Keys ([`Ensemble::keys`]): per member a device buffer of
-//! m×12 floats (point-major, index `i·12 + j`), also readable to the host.
+//! m×12 floats (point-major, index `i·12 + j`), also readable to the host; many (member, object, points) passes
+//! in one encoder and one readback with [`Ensemble::keys_many`].
 //!
 //! One [`Ensemble::forward`] records every layer of every member and crop into a single command encoder (one
 //! dispatch per layer per member per run of crops that share an object), with no host round trip in between;
@@ -35,6 +36,7 @@ pub mod cpu;
 pub mod cpu_backend;
 pub mod init;
 pub mod key_net;
+mod outputs;
 pub mod query_net;
 pub mod resample;
 pub mod rotate;
@@ -43,7 +45,8 @@ pub mod state_dict;
 pub mod torch_ckpt;
 pub mod weights;
 
-pub use backend::{NetsBackend, Networks};
+pub use backend::{MemberOutputs, NetsBackend, Networks};
+pub use outputs::{Crop, CropOutput, ForwardOutput, KeyJob};
 pub use conv::ConvKernel;
 pub use cpu::{rotate_back_hwc, rotate_chw};
 pub use key_net::KeyNet;
@@ -73,50 +76,6 @@ pub fn normalize_rgb(img: &image::RgbImage) -> Vec<f32> {
         }
     }
     out
-}
-
-/// One crop to run: its object index and its normalised CHW input (3·res² floats).
-#[derive(Clone, Copy, Debug)]
-pub struct Crop<'a> {
-    /// Object index (decoder / head).
-    pub object: usize,
-    /// Normalised CHW input.
-    pub input: &'a [f32],
-}
-
-/// One member's output for one crop, on the host.
-#[derive(Clone, Debug, PartialEq)]
-pub struct CropOutput {
-    /// H×W mask logits, row-major.
-    pub mask_logits: Vec<f32>,
-    /// H×W×12 queries, pixel-major.
-    pub query: Vec<f32>,
-}
-
-/// The device outputs of a forward.
-pub struct ForwardOutput {
-    /// Crop side.
-    pub res: usize,
-    /// Crops.
-    pub n_crops: usize,
-    /// Per member: B × 13·res² floats (mask plane, then res²×12 queries, per crop).
-    pub members: Vec<GpuBuffer<f32>>,
-}
-
-impl ForwardOutput {
-    /// Reads everything back: `[member][crop]`.
-    pub fn read(&self, ctx: &GpuContext) -> Result<Vec<Vec<CropOutput>>> {
-        let p = self.res * self.res;
-        self.members
-            .iter()
-            .map(|b| {
-                let v = b.read(ctx)?;
-                Ok(v.chunks_exact(HEAD_CHANNELS * p)
-                    .map(|c| CropOutput { mask_logits: c[..p].to_vec(), query: c[p..].to_vec() })
-                    .collect())
-            })
-            .collect()
-    }
 }
 
 /// The workspace budget when none is set: 1 GiB, or the device's largest buffer where that is smaller.
@@ -448,31 +407,25 @@ impl Ensemble {
         let per_out = HEAD_CHANNELS * res * res;
         let (order, staged) = Self::sorted_inputs(ctx, crops)?;
         let objects: Vec<usize> = order.iter().map(|&i| crops[i].object).collect();
-        let outputs = (0..self.len())
-            .map(|m| GpuBuffer::<f32>::zeroed(ctx, &format!("member{m} outputs"), crops.len() * per_out))
-            .collect::<Result<Vec<_>>>()?;
-        let (guard, chunk) = self.workspace_for(ctx, res, crops.len())?;
+        let b = crops.len();
+        let data = GpuBuffer::<f32>::zeroed(ctx, "member outputs", self.len() * b * per_out)?;
+        let (guard, chunk) = self.workspace_for(ctx, res, b)?;
         let ws = guard.as_ref().ok_or_else(|| Error::invalid("workspace", "missing"))?;
         ctx.checked("query-net forward", || -> Result<()> {
             let mut enc = crate::gpu::launch::encoder(ctx, "forward");
             let ob = (per_out * 4) as u64;
-            for (m, out) in outputs.iter().enumerate() {
+            for m in 0..self.len() {
                 self.record_member(ctx, &mut enc, m, ws, &staged, &objects, chunk, &mut |enc, start, n| {
                     for j in 0..n {
-                        enc.copy_buffer_to_buffer(
-                            &ws.out.buffer,
-                            j as u64 * ob,
-                            &out.buffer,
-                            order[start + j] as u64 * ob,
-                            ob,
-                        );
+                        let dst = (m * b + order[start + j]) as u64 * ob;
+                        enc.copy_buffer_to_buffer(&ws.out.buffer, j as u64 * ob, &data.buffer, dst, ob);
                     }
                 })?;
             }
             ctx.submit([enc.finish()]);
             Ok(())
         })??;
-        Ok(ForwardOutput { res, n_crops: crops.len(), members: outputs })
+        Ok(ForwardOutput { res, n_crops: b, n_members: self.len(), data })
     }
 
     /// SurfEmb's 4-rotation test-time ensemble (`infer_cnn`, spec §4.2) on the device, in one command encoder:
@@ -489,28 +442,27 @@ impl Ensemble {
         let rotated = GpuBuffer::<f32>::zeroed(ctx, "rotated inputs", 4 * b * 3 * res * res)?;
         let four = GpuBuffer::<f32>::zeroed(ctx, "rotated outputs", 4 * b * per_out)?;
         let mean = GpuBuffer::<f32>::zeroed(ctx, "rotation mean", b * per_out)?;
-        let outputs = (0..self.len())
-            .map(|m| GpuBuffer::<f32>::zeroed(ctx, &format!("member{m} outputs"), b * per_out))
-            .collect::<Result<Vec<_>>>()?;
+        let data = GpuBuffer::<f32>::zeroed(ctx, "member outputs", self.len() * b * per_out)?;
         let (guard, chunk) = self.workspace_for(ctx, res, 4 * b)?;
         let ws = guard.as_ref().ok_or_else(|| Error::invalid("workspace", "missing"))?;
         ctx.checked("rotation-ensemble forward", || -> Result<()> {
             let mut enc = crate::gpu::launch::encoder(ctx, "rotation forward");
             rotate::record_rotate_inputs(ctx, &mut enc, &staged.buffer, &rotated.buffer, 3, res, b, &ctx.work_limits)?;
             let ob = (per_out * 4) as u64;
-            for (m, out) in outputs.iter().enumerate() {
+            for m in 0..self.len() {
                 self.record_member(ctx, &mut enc, m, ws, &rotated, &objects, chunk, &mut |enc, start, n| {
                     enc.copy_buffer_to_buffer(&ws.out.buffer, 0, &four.buffer, start as u64 * ob, n as u64 * ob);
                 })?;
                 rotate::record_rotation_average(ctx, &mut enc, &four.buffer, &mean.buffer, res, b, &ctx.work_limits)?;
                 for (s, &i) in order.iter().enumerate() {
-                    enc.copy_buffer_to_buffer(&mean.buffer, s as u64 * ob, &out.buffer, i as u64 * ob, ob);
+                    let dst = (m * b + i) as u64 * ob;
+                    enc.copy_buffer_to_buffer(&mean.buffer, s as u64 * ob, &data.buffer, dst, ob);
                 }
             }
             ctx.submit([enc.finish()]);
             Ok(())
         })??;
-        Ok(ForwardOutput { res, n_crops: b, members: outputs })
+        Ok(ForwardOutput { res, n_crops: b, n_members: self.len(), data })
     }
 
     /// [`Self::forward_rotation_ensemble_device`], read back: `[member][crop]`.
@@ -525,6 +477,49 @@ impl Ensemble {
             return Err(Error::invalid("object index", format!("{obj} ≥ {} objects", self.n_objects)));
         }
         self.keys.iter().map(|k| k[obj].keys(ctx, self.kernel, points)).collect()
+    }
+
+    /// Keys of several (member, object, normalised points n×3) jobs, n×12 each on the host: every pass recorded
+    /// into one encoder through shared scratch, one submission, one readback.
+    pub fn keys_many(&self, ctx: &GpuContext, jobs: &[KeyJob]) -> Result<Vec<Vec<f32>>> {
+        let mut offs = Vec::with_capacity(jobs.len());
+        let (mut total, mut n_max, mut width) = (0, 0, weights::EMB_DIM);
+        for (j, job) in jobs.iter().enumerate() {
+            let net = self.keys.get(job.member).and_then(|k| k.get(job.object)).ok_or_else(|| {
+                Error::invalid(
+                    format!("key job {j}"),
+                    format!(
+                        "member {} object {}: ensemble has {} × {}",
+                        job.member,
+                        job.object,
+                        self.len(),
+                        self.n_objects
+                    ),
+                )
+            })?;
+            let n = key_net::check_points(job.points)?;
+            offs.push((total, n));
+            total += n * weights::EMB_DIM;
+            n_max = n_max.max(n);
+            width = width.max(net.width());
+        }
+        if total == 0 {
+            return Ok(jobs.iter().map(|_| Vec::new()).collect());
+        }
+        let out = GpuBuffer::<f32>::zeroed(ctx, "batched keys", total)?;
+        let scratch = key_net::KeyScratch::new(ctx, width, n_max)?;
+        let mut enc = crate::gpu::launch::encoder(ctx, "batched keys");
+        let mut staged = Vec::new();
+        for (job, &(off, n)) in jobs.iter().zip(&offs) {
+            if n > 0 {
+                let net = &self.keys[job.member][job.object];
+                staged.extend(net.record_keys(ctx, &mut enc, self.kernel, job.points, &out, off, &scratch)?);
+            }
+        }
+        let got = crate::gpu::buffer::read_buffers(ctx, enc, &[(&out.buffer, out.bytes())], "batched keys")?;
+        drop(staged);
+        let all: Vec<f32> = bytemuck::pod_collect_to_vec(&got[0]);
+        Ok(offs.iter().map(|&(o, n)| all[o..o + n * weights::EMB_DIM].to_vec()).collect())
     }
 
     /// Keys of object `obj`'s surface samples (normalised, n×3) for every member, computed once and kept on the

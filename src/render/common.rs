@@ -68,21 +68,81 @@ impl GpuMesh {
     }
 }
 
+/// The camera uniform (`struct Camera` in mesh.wgsl).
 #[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+#[derive(Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
 pub(super) struct CameraUniform {
-    pub(super) k: [f32; 4],
-    pub(super) skew_w_h_near: [f32; 4],
-    pub(super) far_ambient: [f32; 4],
-    pub(super) light: [f32; 4],
+    pub(super) fx: f32,
+    pub(super) fy: f32,
+    pub(super) cx: f32,
+    pub(super) cy: f32,
+    pub(super) skew: f32,
+    /// Target width, px.
+    pub(super) width: f32,
+    /// Target height, px.
+    pub(super) height: f32,
+    pub(super) near_mm: f32,
+    pub(super) far_mm: f32,
+    pub(super) ambient: f32,
+    pub(super) _pad0: f32,
+    pub(super) _pad1: f32,
+    /// Unit vector towards the light, camera frame (w unused).
+    pub(super) light_dir_cam: [f32; 4],
 }
 
+impl CameraUniform {
+    /// K, the target size and the clip planes; no light or ambient term (set them where the render shades).
+    pub(super) fn new(k: &crate::Intrinsics, width: u32, height: u32, near_mm: f32, far_mm: f32) -> Self {
+        CameraUniform {
+            fx: k.fx as f32,
+            fy: k.fy as f32,
+            cx: k.cx as f32,
+            cy: k.cy as f32,
+            skew: k.skew as f32,
+            width: width as f32,
+            height: height as f32,
+            near_mm,
+            far_mm,
+            ..Default::default()
+        }
+    }
+}
+
+/// One object of a draw (`struct Object` in mesh.wgsl).
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
 pub(super) struct ObjectUniform {
-    pub(super) rt: [[f32; 4]; 3],
+    /// Rows of [R | t] (t in mm in w).
+    pub(super) rt0: [f32; 4],
+    pub(super) rt1: [f32; 4],
+    pub(super) rt2: [f32; 4],
+    /// RGB; w = 1 to use the mesh's vertex colours instead.
     pub(super) albedo: [f32; 4],
+    /// x = instance id.
     pub(super) id: [u32; 4],
+}
+
+impl ObjectUniform {
+    /// The pose's rows, albedo and instance id.
+    pub(super) fn new(pose: &Pose, albedo: [f32; 4], instance_id: u32) -> Self {
+        let [rt0, rt1, rt2] = pose_rows(pose);
+        ObjectUniform { rt0, rt1, rt2, albedo, id: [instance_id, 0, 0, 0] }
+    }
+}
+
+/// The Rust twins of mesh.wgsl's structs.
+pub(crate) fn gpu_twins() -> Vec<crate::gpu::layout::TwinLayout> {
+    use crate::gpu::layout::gpu_twin;
+    let f = "render/mesh.wgsl";
+    vec![
+        gpu_twin!(
+            CameraUniform,
+            f,
+            "Camera",
+            [fx, fy, cx, cy, skew, width, height, near_mm, far_mm, ambient, _pad0, _pad1, light_dir_cam]
+        ),
+        gpu_twin!(ObjectUniform, f, "Object", [rt0, rt1, rt2, albedo, id]),
+    ]
 }
 
 /// Near and far planes (mm) around geometry spanning camera depths `nearest_mm..farthest_mm`: a little outside

@@ -7,7 +7,7 @@
 //! [`Renderer::render`] with the pose as its only item, so the depth is the same (the tests demand bit equality).
 //! Dispatches `fs_depth` of src/render/mesh.wgsl.
 
-use super::common::{check_render_dims, clip_planes_mm, mesh_pipeline, pose_rows, CameraUniform, ObjectUniform};
+use super::common::{check_render_dims, clip_planes_mm, mesh_pipeline, CameraUniform, ObjectUniform};
 use super::common::{DepthPipeline, GpuMesh, Renderer};
 use crate::gpu::GpuContext;
 use crate::{Error, Intrinsics, Pose, Result};
@@ -215,15 +215,11 @@ fn render_chunk(
     for (i, (pose, k)) in poses.iter().zip(ks).enumerate() {
         let c_z = pose.transform_vec(&mesh.center_mm).z;
         let (near, far) = clip_planes_mm(c_z - mesh.radius_mm, c_z + mesh.radius_mm);
-        let cam = CameraUniform {
-            k: [k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32],
-            skew_w_h_near: [k.skew as f32, width as f32, height as f32, near],
-            far_ambient: [far, 0.0, 0.0, 0.0],
-            light: [0.0, 0.0, -1.0, 0.0],
-        };
+        let cam =
+            CameraUniform { light_dir_cam: [0.0, 0.0, -1.0, 0.0], ..CameraUniform::new(k, width, height, near, far) };
         cameras[i * stride..i * stride + std::mem::size_of::<CameraUniform>()]
             .copy_from_slice(bytemuck::bytes_of(&cam));
-        objects.push(ObjectUniform { rt: pose_rows(pose), albedo: [1.0; 4], id: [1, 0, 0, 0] });
+        objects.push(ObjectUniform::new(pose, [1.0; 4], 1));
     }
     let device = &ctx.device;
     let padded = padded_row_bytes(width);

@@ -1,7 +1,7 @@
 //! The wgpu render pipeline: one draw per object into four colour targets (depth, xyz, id, rgb) and a
 //! Depth32Float z-buffer. Dispatches src/render/mesh.wgsl.
 
-use super::common::{check_render_dims, clip_planes_mm, mesh_pipeline, pose_rows, CameraUniform, ObjectUniform};
+use super::common::{check_render_dims, clip_planes_mm, mesh_pipeline, CameraUniform, ObjectUniform};
 use super::common::{GpuMesh, Renderer};
 use super::RenderOutput;
 use crate::gpu::GpuContext;
@@ -116,17 +116,19 @@ impl Renderer {
         let l = opts.light_dir_cam;
         let ln = (l[0] * l[0] + l[1] * l[1] + l[2] * l[2]).sqrt().max(1e-12);
         let cam = CameraUniform {
-            k: [k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32],
-            skew_w_h_near: [k.skew as f32, width as f32, height as f32, near],
-            far_ambient: [far, opts.ambient, 0.0, 0.0],
-            light: [l[0] / ln, l[1] / ln, l[2] / ln, 0.0],
+            ambient: opts.ambient,
+            light_dir_cam: [l[0] / ln, l[1] / ln, l[2] / ln, 0.0],
+            ..CameraUniform::new(k, width, height, near, far)
         };
         let objects: Vec<ObjectUniform> = items
             .iter()
-            .map(|it| ObjectUniform {
-                rt: pose_rows(&it.pose),
-                albedo: [it.albedo[0], it.albedo[1], it.albedo[2], if it.mesh.has_colors { 1.0 } else { 0.0 }],
-                id: [it.instance_id, 0, 0, 0],
+            .map(|it| {
+                let a = it.albedo;
+                ObjectUniform::new(
+                    &it.pose,
+                    [a[0], a[1], a[2], if it.mesh.has_colors { 1.0 } else { 0.0 }],
+                    it.instance_id,
+                )
             })
             .collect();
         let device = &ctx.device;

@@ -11,6 +11,7 @@ pub mod cpu;
 pub mod depth;
 pub mod mesh;
 
+pub(crate) use common::gpu_twins;
 pub use common::{GpuMesh, Renderer};
 pub use depth::depth_batch_bytes;
 pub use mesh::{check_render_size, render_bytes, RenderItem, RenderOptions};

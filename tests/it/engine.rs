@@ -307,3 +307,74 @@ fn hypothesis_batch_is_one_submission_and_one_readback_per_image() {
         }
     }
 }
+
+/// WGSL networks leave their outputs on the device: with refinement off an image is the forward's one submission
+/// plus the hypothesis batch's one, and the only readback is the batch's hypotheses and scores (never the
+/// 13·res² floats per crop and member). With refinement on, it runs on those buffers (the key nets batched).
+#[test]
+fn wgsl_network_outputs_stay_on_the_device() {
+    let (det, k, rgb) = first_gt_detection();
+    let det = Detection { gt_pose: None, ..det };
+    let own = posemble::gpu::GpuContext::new().expect("GPU");
+    let models = ModelSet::load_ids(dataset().join("models"), &[det.obj_id]).expect("models");
+    let shape = posemble::nets::weights::NetShape::from_width(0.125, 32).expect("shape");
+    let weights: Vec<_> =
+        (0..2).map(|m| posemble::nets::init::init_member_with(common::seed("engine_device"), m, 1, shape)).collect();
+    let ensemble = posemble::nets::Ensemble::new(&own, &weights).expect("ensemble");
+    let source = MemberSource::Networks {
+        ensemble: ensemble.into(),
+        object_index: [(det.obj_id, 0)].into(),
+        rotation_ensemble: false,
+    };
+    let mut cfg = small_config(2);
+    cfg.crop.res_px = 64;
+    cfg.surface_samples = 500;
+    cfg.estimator.n_hyp = 64;
+    cfg.estimator.refine = false;
+    let mut e = Engine::new(&own, &models, source, cfg).expect("engine");
+    let dets = [det, det];
+    e.estimate_frame(1, &rgb, &k, &dets, None).expect("warm-up");
+    let r = e.estimate_frame(2, &rgb, &k, &dets, None).expect("estimate");
+    let g = r.timings.gpu;
+    assert_eq!((g.submissions, g.readbacks), (2, 1), "{g:?}");
+    let items = (dets.len() * 2) as u64;
+    assert_eq!(g.readback_bytes, items * 64 * (64 + 16), "hypotheses and scores only: {g:?}");
+    // Refinement on the device buffers: every member with a pose is refined or says why, none for want of keys.
+    e.estimator_config_mut().refine = true;
+    let r = e.estimate_frame(2, &rgb, &k, &dets, None).expect("refined");
+    for m in r.detections.iter().flat_map(|d| &d.members).filter(|m| m.pose.is_some()) {
+        assert!(m.refine_report.is_some() || m.refine_note.is_some(), "member {}: no refinement outcome", m.member);
+        if let Some(n) = &m.refine_note {
+            assert!(!n.to_string().contains("non-finite"), "member {}: {n}", m.member);
+        }
+    }
+    assert!(r.detections.iter().flat_map(|d| &d.members).any(|m| m.refine_report.is_some()), "nothing refined");
+}
+
+/// Refinement over the estimator's device buffers (GPU backend) and over the same images read back to the host
+/// (the f64 backend) start from the same objective value: the buffers (queries after each block's mask plane,
+/// the log-partition cells) are addressed right. (The trajectories may part: f32 BFGS on this scene can escape to
+/// the objective's E = 0 region with every point behind the camera, which the step bounds then reject.)
+#[test]
+fn refinement_backends_agree_on_the_engines_own_outputs() {
+    let (good, k, rgb) = first_gt_detection();
+    let mut e = engine(2, 0.2, 0.05, common::seed("engine_refine_backends"));
+    let dets = [good, good];
+    let mut starts = Vec::new();
+    for backend in [posemble::hypotheses::RefineBackend::Gpu, posemble::hypotheses::RefineBackend::Cpu] {
+        e.estimator_config_mut().refine_backend = backend;
+        let r = e.estimate_frame(3, &rgb, &k, &dets, None).expect("estimate");
+        let f: Vec<f64> = r
+            .detections
+            .iter()
+            .flat_map(|d| &d.members)
+            .map(|m| m.refine_report.as_ref().map_or(f64::NAN, |rep| rep.f_start))
+            .collect();
+        starts.push(f);
+    }
+    assert_eq!(starts[0].len(), 4);
+    for (i, (g, c)) in starts[0].iter().zip(&starts[1]).enumerate() {
+        // f32 sums over the visible points against f64: 1e-5 relative (the objective test's bound).
+        assert!((g - c).abs() <= 1e-5 * c.abs().max(1.0), "item {i}: E(θ0) {g} on the device vs {c} on the host");
+    }
+}

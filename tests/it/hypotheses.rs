@@ -473,10 +473,11 @@ fn refinement_objective_on_the_gpu_matches_the_f64_reference() {
             (item, SVector::<f64, 6>::new(w.x, w.y, w.z, txy, -txy * 0.5, tz))
         })
         .collect();
-    // The kernel's outputs are made NaN before each dispatch; eval errors on any unwritten value.
+    // The kernel's outputs are made NaN before each dispatch; an unwritten value is an error in its slot.
     let got = gpu.eval(ctx(), &reqs).expect("gpu eval");
     let (mut worst_e, mut worst_g) = (0.0f64, 0.0f64);
-    for (e, ((item, th), (ge, gg))) in reqs.iter().zip(&got).enumerate() {
+    for (e, ((item, th), r)) in reqs.iter().zip(&got).enumerate() {
+        let (ge, gg) = r.as_ref().unwrap_or_else(|err| panic!("evaluation {e}: {err}"));
         let (ce, cg) = objs[*item].eval(th);
         let de = (ge - ce).abs() / ce.abs().max(1.0);
         let dg = (gg - cg).amax() / cg.amax().max(1e-6);

@@ -460,7 +460,7 @@ fn memory_budget_chunks_and_rotation_ensemble_on_device() {
         .collect();
     let rcrops: Vec<Crop> = rotated.iter().enumerate().map(|(i, x)| Crop { object: objs[i / 4], input: x }).collect();
     let big = Ensemble::new(ctx, std::slice::from_ref(&member)).expect("upload");
-    let one_chunk = big.forward(ctx, &rcrops).expect("forward").members[0].read(ctx).expect("read");
+    let one_chunk = big.forward(ctx, &rcrops).expect("forward").data.read(ctx).expect("read");
     assert_eq!(big.memory(ctx).last_forward_chunks, 1);
     // A budget of 3 crops: 3 chunks, bit-identical outputs.
     let per = posemble::nets::query_net::Workspace::bytes_per_crop(res, 64);
@@ -468,7 +468,7 @@ fn memory_budget_chunks_and_rotation_ensemble_on_device() {
     let est = small.memory_estimate(ctx, res, 8).expect("estimate");
     assert_eq!((est.chunk, est.chunks, est.workspace_bytes), (3, 3, 3 * per));
     assert_eq!(est.total_bytes, est.weights_bytes + 3 * per + 8 * 4 * (3 + 13) * (res * res) as u64);
-    let chunked = small.forward(ctx, &rcrops).expect("forward").members[0].read(ctx).expect("read");
+    let chunked = small.forward(ctx, &rcrops).expect("forward").data.read(ctx).expect("read");
     let mem = small.memory(ctx);
     assert_eq!((mem.last_forward_chunks, mem.workspace_chunk), (3, 3));
     assert_eq!(mem.workspace_bytes, 3 * per, "bytes_per_crop agrees with what Workspace::new allocates");

@@ -10,10 +10,7 @@ use std::collections::BTreeMap;
 
 /// Bound structs that have no registered twin, with the reason: (shader, struct, reason). Each entry must still
 /// lack a twin (a stale entry fails the test), so this list only shrinks.
-const NO_TWIN: &[(&str, &str, &str)] = &[
-    ("render/mesh.wgsl", "Camera", "pending: render::common::CameraUniform (fields grouped as vec4s)"),
-    ("render/mesh.wgsl", "Object", "pending: render::common::ObjectUniform (rt: [[f32; 4]; 3] for rt0..rt2)"),
-];
+const NO_TWIN: &[(&str, &str, &str)] = &[];
 
 /// A struct as naga lays it out: size and (member name, byte offset) in order.
 #[derive(Debug)]

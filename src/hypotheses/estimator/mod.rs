@@ -235,16 +235,38 @@ pub struct ImageObject<'a> {
     pub members: Vec<MemberModel<'a>>,
 }
 
-/// One detection of an image batch.
+/// One detection of an image batch. Its outputs are only on the device.
 pub struct ImageDetection<'a> {
     /// Index into [`ImageInputs::objects`].
     pub object: usize,
-    /// Crop intrinsics and the members' host outputs (refinement reads them).
-    pub input: DetectionInput<'a>,
-    /// Per member, the first f32 of its output block in [`ImageInputs::outputs`].
+    /// Id used in the RNG stream (and reported back).
+    pub detection_id: u32,
+    /// Crop intrinsics (K_crop = M·K).
+    pub k_crop: Intrinsics,
+    /// Crop side of every member's output, px.
+    pub res_px: usize,
+    /// Per member, the first f32 of its output block (res² mask logits, then res²×12 queries) in
+    /// [`ImageInputs::outputs`].
     pub out_offsets: Vec<usize>,
     /// Sensor depth in the crop, for depth refinement.
     pub depth: Option<DepthCrop<'a>>,
+}
+
+/// One key-function pass of a batch: the keys of `points_mm` (model frame) for (object, member).
+#[derive(Clone, Copy)]
+pub struct VisibleKeyJob<'a> {
+    /// Index into [`ImageInputs::objects`].
+    pub object: usize,
+    /// Member.
+    pub member: usize,
+    /// Model-frame points, mm.
+    pub points_mm: &'a [[f32; 3]],
+}
+
+/// Keys for many (object, member) passes at once, so a network source runs them as one dispatch sequence.
+pub trait BatchKeyFn: Sync {
+    /// n × 12 keys per job, in job order (NaN keys where a pass failed: refinement then skips that item).
+    fn keys_many(&self, jobs: &[VisibleKeyJob]) -> Vec<Vec<f32>>;
 }
 
 /// Everything one image's estimate reads.
@@ -257,6 +279,9 @@ pub struct ImageInputs<'a> {
     pub outputs: &'a GpuBuffer<f32>,
     /// The detections.
     pub detections: &'a [ImageDetection<'a>],
+    /// Refinement's keys of visible points for all items at once; None: each member's [`KeyFn`], one call per
+    /// (object, member).
+    pub batch_keys: Option<&'a dyn BatchKeyFn>,
 }
 
 /// Runs the estimator on one object's detections, with host outputs.
@@ -292,6 +317,15 @@ pub fn estimate_with_depth(
         if det.outputs.len() != members.len() {
             return Err(Error::shape(format!("detection {di} outputs"), &[members.len()], &[det.outputs.len()]));
         }
+        if let Some(mi) = det.outputs.iter().position(|o| o.res_px != det.outputs[0].res_px) {
+            return Err(Error::invalid(
+                format!("detection {di} member {mi} output"),
+                format!(
+                    "{} px, but member 0's is {} px: one crop has one side",
+                    det.outputs[mi].res_px, det.outputs[0].res_px
+                ),
+            ));
+        }
     }
     if detections.is_empty() {
         return Ok(Estimates { items: Vec::new(), timings: Timings::default() });
@@ -315,17 +349,16 @@ pub fn estimate_with_depth(
         .enumerate()
         .map(|(di, d)| ImageDetection {
             object: 0,
-            input: DetectionInput { detection_id: d.detection_id, k_crop: d.k_crop, outputs: d.outputs.clone() },
+            detection_id: d.detection_id,
+            k_crop: d.k_crop,
+            res_px: d.outputs[0].res_px,
             out_offsets: offsets[di * n..(di + 1) * n].to_vec(),
             depth: depth.get(di).and_then(|d| d.as_ref()).copied(),
         })
         .collect();
-    estimate_image(
-        ctx,
-        renderer,
-        &ImageInputs { surfaces: &surfaces, objects: &objects, outputs: &outputs, detections: &dets },
-        cfg,
-    )
+    let inputs =
+        ImageInputs { surfaces: &surfaces, objects: &objects, outputs: &outputs, detections: &dets, batch_keys: None };
+    estimate_image(ctx, renderer, &inputs, cfg)
 }
 
 /// Runs the estimator on every detection × member of one image: one GPU batch, one submission, one readback,
@@ -348,30 +381,26 @@ pub fn estimate_image(
         if obj.members.is_empty() {
             return Err(Error::invalid("estimator members", "no members"));
         }
-        if d.input.outputs.len() != obj.members.len() || d.out_offsets.len() != obj.members.len() {
-            return Err(Error::shape(
-                format!("detection {di} outputs"),
-                &[obj.members.len()],
-                &[d.input.outputs.len().min(d.out_offsets.len())],
+        if d.out_offsets.len() != obj.members.len() {
+            return Err(Error::shape(format!("detection {di} outputs"), &[obj.members.len()], &[d.out_offsets.len()]));
+        }
+        if d.res_px < cfg.down_sample || cfg.down_sample == 0 {
+            return Err(Error::invalid(
+                format!("detection {di}"),
+                format!("down-sample scale {} for a crop of {} px", cfg.down_sample, d.res_px),
             ));
         }
-        for (mi, out) in d.input.outputs.iter().enumerate() {
-            if out.res_px < cfg.down_sample || cfg.down_sample == 0 {
-                return Err(Error::invalid(
-                    format!("detection {di} member {mi}"),
-                    format!("down-sample scale {} for a crop of {} px", cfg.down_sample, out.res_px),
-                ));
-            }
+        for (mi, &out_off) in d.out_offsets.iter().enumerate() {
             items.push(PooledItem {
                 object: d.object,
                 member: mi,
-                out_off: d.out_offsets[mi],
-                res_px: out.res_px,
+                out_off,
+                res_px: d.res_px,
                 scale: cfg.down_sample,
-                k_crop: d.input.k_crop,
+                k_crop: d.k_crop,
                 diameter_mm: obj.model.diameter_mm,
                 n_hyp: cfg.n_hyp,
-                rng_key: CounterRng::new(cfg.seed, [mi as u32, d.input.detection_id, SAMPLE_STREAM]).key(),
+                rng_key: CounterRng::new(cfg.seed, [mi as u32, d.detection_id, SAMPLE_STREAM]).key(),
                 mode: cfg.mode,
                 alpha: cfg.alpha,
                 dist_2d_min: cfg.dist_2d_min,
@@ -403,7 +432,7 @@ pub fn estimate_image(
         };
         out[di].push(MemberEstimate {
             member: mi,
-            detection_id: inputs.detections[di].input.detection_id,
+            detection_id: inputs.detections[di].detection_id,
             pose: best.map(|(i, _)| h[i].pose),
             score: best.map_or(f64::NEG_INFINITY, |b| b.1),
             refined: None,

@@ -1,6 +1,7 @@
-//! The refinement objective and gradient on the GPU (refine.wgsl): items' images (queries and
-//! log Z per pixel) and visible surfaces (points, keys) uploaded once, then any number of evaluations per dispatch,
-//! each (item, θ). The host computes R = exp(\[ω\]×)·R0 and J_l(ω) in f64 and passes them in f32; per-point terms
+//! The refinement objective and gradient on the GPU (gpu.wgsl): items' images (queries and log Z per pixel) are
+//! bound where they already are — the estimator's outputs buffer and log-partition batch ([`GpuObjectives::on_device`])
+//! — or uploaded from the host ([`GpuObjectives::new`]); visible surfaces (points, keys) are uploaded once; then any
+//! number of evaluations per dispatch, each (item, θ). The host computes R = exp(\[ω\]×)·R0 and J_l(ω) in f64 and passes them in f32; per-point terms
 //! are summed in workgroup memory (`partial`), then across workgroups (`finish`). The f64 reference is
 //! [`Objective::eval`].
 
@@ -21,14 +22,19 @@ pub const PTS_PER_GROUP: usize = 2048;
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
 pub(crate) struct GpuProblem {
-    /// First pixel of the item's image (4 vec4 per pixel).
-    img_off: u32,
+    /// First f32 of the item's res²×12 queries in the queries binding.
+    q_off: u32,
+    /// First pixel of the item's log Z in the log Z binding.
+    logz_off: u32,
     /// Crop side, px.
     res: u32,
     /// First surface point.
     pt_off: u32,
     /// Surface points.
     n_pts: u32,
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
     /// fx, fy, cx, cy.
     k: [f32; 4],
 }
@@ -64,34 +70,39 @@ pub(crate) fn gpu_twins() -> Vec<crate::gpu::layout::TwinLayout> {
     use crate::gpu::layout::gpu_twin;
     let f = "hypotheses/refine/gpu.wgsl";
     vec![
-        gpu_twin!(GpuProblem, f, "Problem", [img_off, res, pt_off, n_pts, k]),
+        gpu_twin!(GpuProblem, f, "Problem", [q_off, logz_off, res, pt_off, n_pts, _pad0, _pad1, _pad2, k]),
         gpu_twin!(GpuEval, f, "Eval", [rt, jl, problem, _pad0, _pad1, _pad2]),
         gpu_twin!(RefineParams, f, "Params", [n_evals, n_chunks, _pad0, _pad1]),
     ]
 }
 
-/// Bytes of the three item-sized uploads of one objective: image (64 B per pixel), points (16 B), keys (48 B).
-fn upload_bytes(o: &Objective) -> [u64; 3] {
-    let px = (o.images.res_px * o.images.res_px) as u64;
-    let n = o.surface.points_mm.len() as u64;
-    [px * 64, n * 16, n * 48]
+/// Bytes of an item's uploads from the host: queries (48 B per pixel), log Z (8 B), points (16 B), keys (48 B).
+fn upload_bytes(res_px: usize, n_pts: usize, images_from_host: bool) -> [u64; 4] {
+    let px = if images_from_host { (res_px * res_px) as u64 } else { 0 };
+    let n = n_pts as u64;
+    [px * 48, px * 8, n * 16, n * 48]
 }
 
-/// Splits objectives (by position) into consecutive groups whose uploads each fit one storage binding.
-pub fn binding_groups<'a>(ctx: &GpuContext, objs: impl Iterator<Item = &'a Objective<'a>>) -> Result<Vec<Vec<usize>>> {
+/// Splits items (by position; each `(res_px, n_pts)`) into consecutive groups whose uploads each fit one storage
+/// binding. `images_from_host`: the images are uploaded too ([`GpuObjectives::new`]).
+pub fn binding_groups(
+    ctx: &GpuContext,
+    items: impl Iterator<Item = (usize, usize)>,
+    images_from_host: bool,
+) -> Result<Vec<Vec<usize>>> {
     let max = ctx.work_limits.max_binding_bytes;
-    let (mut groups, mut cur, mut sum) = (Vec::new(), Vec::new(), [0u64; 3]);
-    for (i, o) in objs.enumerate() {
-        let b = upload_bytes(o);
+    let (mut groups, mut cur, mut sum) = (Vec::new(), Vec::new(), [0u64; 4]);
+    for (i, (res, n)) in items.enumerate() {
+        let b = upload_bytes(res, n, images_from_host);
         if b.iter().any(|&x| x > max) {
             return Err(Error::gpu("refine objective", format!("one item needs {b:?} B, binding limit {max} B")));
         }
-        if !cur.is_empty() && (0..3).any(|j| sum[j] + b[j] > max) {
+        if !cur.is_empty() && (0..4).any(|j| sum[j] + b[j] > max) {
             groups.push(std::mem::take(&mut cur));
-            sum = [0; 3];
+            sum = [0; 4];
         }
         cur.push(i);
-        (0..3).for_each(|j| sum[j] += b[j]);
+        (0..4).for_each(|j| sum[j] += b[j]);
     }
     if !cur.is_empty() {
         groups.push(cur);
@@ -99,59 +110,147 @@ pub fn binding_groups<'a>(ctx: &GpuContext, objs: impl Iterator<Item = &'a Objec
     Ok(groups)
 }
 
+/// One item whose images are already on the device: its queries start at float `q_off` of the queries buffer
+/// (an estimator output block's queries follow its res² mask plane), its log Z at cell `logz_off` of the log Z
+/// buffer (`[logZ, ·]` per pixel, as the log Z kernel writes it).
+pub struct DeviceItem<'a> {
+    /// Crop side, px.
+    pub res_px: usize,
+    /// First f32 of the res²×12 queries.
+    pub q_off: usize,
+    /// First cell of the res² log Z values.
+    pub logz_off: usize,
+    /// The visible surface.
+    pub surface: &'a super::RefineSurface,
+    /// Crop intrinsics.
+    pub k: crate::Intrinsics,
+    /// Rotation θ's ω perturbs.
+    pub r0: nalgebra::Matrix3<f64>,
+}
+
+/// One evaluation's E and ∂E/∂θ, or why it has none.
+pub type EvalResult = Result<(f64, SVector<f64, 6>)>;
+
 /// Uploaded objectives, ready for batched evaluation.
 pub struct GpuObjectives {
     problems: GpuBuffer<GpuProblem>,
-    image: GpuBuffer<[f32; 4]>,
+    queries: wgpu::Buffer,
+    logz: wgpu::Buffer,
     points: GpuBuffer<[f32; 4]>,
     keys: GpuBuffer<[f32; 4]>,
     r0: Vec<nalgebra::Matrix3<f64>>,
     n_chunks: usize,
+    /// Keeps host-uploaded images alive (the buffers above may be clones of them).
+    _uploaded: Option<(GpuBuffer<f32>, GpuBuffer<[f32; 2]>)>,
+}
+
+/// An item's record and surface, checked.
+fn problem(
+    i: usize,
+    res: usize,
+    surface: &super::RefineSurface,
+    k: &crate::Intrinsics,
+    q_off: usize,
+    logz_off: usize,
+    pt_off: usize,
+) -> Result<GpuProblem> {
+    let n = surface.points_mm.len();
+    if n == 0 || res < 2 {
+        return Err(Error::invalid(format!("refine objective item {i}"), "empty surface or image under 2×2"));
+    }
+    if surface.keys.len() != n * EMB_DIM {
+        return Err(Error::shape(format!("refine objective item {i} keys"), &[n, EMB_DIM], &[surface.keys.len()]));
+    }
+    let u32_of = |v: usize, what: &str| {
+        u32::try_from(v).map_err(|_| Error::invalid(format!("refine objective item {i}"), format!("{what} {v} > u32")))
+    };
+    Ok(GpuProblem {
+        q_off: u32_of(q_off, "query offset")?,
+        logz_off: u32_of(logz_off, "log Z offset")?,
+        res: res as u32,
+        pt_off: u32_of(pt_off, "point offset")?,
+        n_pts: n as u32,
+        _pad0: 0,
+        _pad1: 0,
+        _pad2: 0,
+        k: [k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32],
+    })
 }
 
 impl GpuObjectives {
-    /// Uploads `objs` (errors on empty surfaces, images under 2×2 or wrong shapes).
+    /// Uploads `objs`, images included (errors on empty surfaces, images under 2×2 or wrong shapes).
     pub fn new(ctx: &GpuContext, objs: &[&Objective]) -> Result<Self> {
         if objs.is_empty() {
             return Err(Error::invalid("refine objective", "no items"));
         }
-        let (mut recs, mut image, mut points, mut keys) = (vec![], vec![], vec![], vec![]);
-        let mut max_pts = 0;
+        let (mut recs, mut queries, mut logz, mut points, mut keys) = (vec![], vec![], vec![], vec![], vec![]);
         for (i, o) in objs.iter().enumerate() {
             let res = o.images.res_px;
-            let n = o.surface.points_mm.len();
-            if n == 0 || res < 2 {
-                return Err(Error::invalid(format!("refine objective item {i}"), "empty surface or image under 2×2"));
-            }
-            if o.images.queries.len() != res * res * EMB_DIM
-                || o.images.logz.len() != res * res
-                || o.surface.keys.len() != n * EMB_DIM
-            {
+            if o.images.queries.len() != res * res * EMB_DIM || o.images.logz.len() != res * res {
                 return Err(Error::shape(format!("refine objective item {i}"), &[res, res], &[o.images.logz.len()]));
             }
-            recs.push(GpuProblem {
-                img_off: (image.len() / 4) as u32,
-                res: res as u32,
-                pt_off: points.len() as u32,
-                n_pts: n as u32,
-                k: [o.k.fx as f32, o.k.fy as f32, o.k.cx as f32, o.k.cy as f32],
-            });
-            for p in 0..res * res {
-                let q = &o.images.queries[p * EMB_DIM..(p + 1) * EMB_DIM];
-                image.extend([[q[0], q[1], q[2], q[3]], [q[4], q[5], q[6], q[7]], [q[8], q[9], q[10], q[11]]]);
-                image.push([o.images.logz[p], 0.0, 0.0, 0.0]);
-            }
+            recs.push(problem(i, res, o.surface, &o.k, queries.len(), logz.len(), points.len())?);
+            queries.extend_from_slice(o.images.queries);
+            logz.extend(o.images.logz.iter().map(|&l| [l, 0.0]));
             points.extend(o.surface.points_mm.iter().map(|x| [x.x as f32, x.y as f32, x.z as f32, 0.0]));
             keys.extend(o.surface.keys.chunks_exact(4).map(|c| [c[0], c[1], c[2], c[3]]));
-            max_pts = max_pts.max(n);
         }
+        let q = GpuBuffer::from_slice(ctx, "refine queries", &queries)?;
+        let l = GpuBuffer::from_slice(ctx, "refine log Z", &logz)?;
+        let r0 = objs.iter().map(|o| o.r0).collect();
+        Self::finish_upload(ctx, recs, (q.buffer.clone(), l.buffer.clone()), points, keys, r0, Some((q, l)))
+    }
+
+    /// Binds images already on the device (`queries`: f32s, `logz`: `[logZ, ·]` cells) and uploads the items'
+    /// surfaces. Every item's image must lie inside the buffers.
+    pub fn on_device(
+        ctx: &GpuContext,
+        queries: &GpuBuffer<f32>,
+        logz: &GpuBuffer<[f32; 2]>,
+        items: &[DeviceItem],
+    ) -> Result<Self> {
+        if items.is_empty() {
+            return Err(Error::invalid("refine objective", "no items"));
+        }
+        let (mut recs, mut points, mut keys) = (vec![], vec![], vec![]);
+        for (i, it) in items.iter().enumerate() {
+            let px = it.res_px * it.res_px;
+            if it.q_off + px * EMB_DIM > queries.len() || it.logz_off + px > logz.len() {
+                return Err(Error::invalid(
+                    format!("refine objective item {i}"),
+                    format!(
+                        "image of {} px at query {} / log Z {} is outside the buffers",
+                        it.res_px, it.q_off, it.logz_off
+                    ),
+                ));
+            }
+            recs.push(problem(i, it.res_px, it.surface, &it.k, it.q_off, it.logz_off, points.len())?);
+            points.extend(it.surface.points_mm.iter().map(|x| [x.x as f32, x.y as f32, x.z as f32, 0.0]));
+            keys.extend(it.surface.keys.chunks_exact(4).map(|c| [c[0], c[1], c[2], c[3]]));
+        }
+        let r0 = items.iter().map(|it| it.r0).collect();
+        Self::finish_upload(ctx, recs, (queries.buffer.clone(), logz.buffer.clone()), points, keys, r0, None)
+    }
+
+    fn finish_upload(
+        ctx: &GpuContext,
+        recs: Vec<GpuProblem>,
+        images: (wgpu::Buffer, wgpu::Buffer),
+        points: Vec<[f32; 4]>,
+        keys: Vec<[f32; 4]>,
+        r0: Vec<nalgebra::Matrix3<f64>>,
+        uploaded: Option<(GpuBuffer<f32>, GpuBuffer<[f32; 2]>)>,
+    ) -> Result<Self> {
+        let max_pts = recs.iter().map(|r| r.n_pts as usize).max().unwrap_or(0);
         Ok(GpuObjectives {
             problems: GpuBuffer::from_slice(ctx, "refine problems", &recs)?,
-            image: GpuBuffer::from_slice(ctx, "refine image", &image)?,
+            queries: images.0,
+            logz: images.1,
             points: GpuBuffer::from_slice(ctx, "refine points", &points)?,
             keys: GpuBuffer::from_slice(ctx, "refine keys", &keys)?,
-            r0: objs.iter().map(|o| o.r0).collect(),
+            r0,
             n_chunks: max_pts.div_ceil(PTS_PER_GROUP),
+            _uploaded: uploaded,
         })
     }
 
@@ -166,8 +265,9 @@ impl GpuObjectives {
     }
 
     /// E(θ) and ∂E/∂θ for each (item, θ), as [`Objective::eval`] gives them. The output buffers are made poisoned
-    /// (NaN) each call; a non-finite result is an error naming the evaluation.
-    pub fn eval(&self, ctx: &GpuContext, requests: &[(usize, SVector<f64, 6>)]) -> Result<Vec<(f64, SVector<f64, 6>)>> {
+    /// (NaN) each call; a non-finite result is an error in its evaluation's slot (one item's non-finite image or
+    /// keys does not stop the others). The outer error is a bad request or a failed dispatch.
+    pub fn eval(&self, ctx: &GpuContext, requests: &[(usize, SVector<f64, 6>)]) -> Result<Vec<EvalResult>> {
         if requests.is_empty() {
             return Ok(Vec::new());
         }
@@ -210,13 +310,15 @@ impl GpuObjectives {
             StorageRead,
             StorageRead,
             StorageRead,
+            StorageRead,
             StorageReadWrite,
             StorageReadWrite,
             Uniform,
         ];
         let bufs = [
             Bind::whole(&self.problems.buffer),
-            Bind::whole(&self.image.buffer),
+            Bind::whole(&self.queries),
+            Bind::whole(&self.logz),
             Bind::whole(&self.points.buffer),
             Bind::whole(&self.keys.buffer),
             Bind::whole(&evals.buffer),
@@ -233,7 +335,7 @@ impl GpuObjectives {
         launch::record(ctx, &mut enc, &k, "refine objective finish", &bufs, &params, Groups::Xy(n as u32, 1))?;
         let got = read_buffers(ctx, enc, &[(&result.buffer, result.bytes())], "refine objective")?;
         let out: Vec<[f32; 4]> = bytemuck::pod_collect_to_vec(&got[0]);
-        (0..n)
+        Ok((0..n)
             .map(|e| {
                 let (a, b) = (out[2 * e], out[2 * e + 1]);
                 let v = [a[0], a[1], a[2], a[3], b[0], b[1], b[2]];
@@ -246,6 +348,6 @@ impl GpuObjectives {
                 let g = SVector::<f64, 6>::from_iterator(v[1..].iter().map(|&x| x as f64));
                 Ok((v[0] as f64, g))
             })
-            .collect()
+            .collect())
     }
 }

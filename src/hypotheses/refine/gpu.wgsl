@@ -1,18 +1,23 @@
 // Refinement objective and gradient (SurfEmb §4.10) for a batch of evaluations, each an (item, R = exp([ω]×)·R0,
-// t) pair. Entry `partial`: a 256-wide workgroup per (chunk of PTS_PER_GROUP surface points, evaluation) projects
-// each point p = R·X + t with K_crop, samples f = q·k − logZ bilinearly with border clamping (grid_sample with
+// t) pair, the images read where the estimator left them. Entry `partial`: a 256-wide workgroup per (chunk of
+// PTS_PER_GROUP surface points, evaluation) projects each point p = R·X + t with K_crop, samples f = q·k − logZ bilinearly with border clamping (grid_sample with
 // align_corners=False, padding 'border': pixel centres at integer coordinates) and sums the value, Σ (R X) × ∂f/∂p
 // and Σ ∂f/∂p in workgroup memory; points with p_z ≤ 1e-9 add nothing. Entry `finish`: one workgroup per
 // evaluation sums its chunks and writes E = −½·Σf/N and ∇E = −½/N·(J_lᵀ Σ (R X) × ∂f/∂p, Σ ∂f/∂p) (the ω part
 // is the chain rule through ∂(R y)/∂ω = −[R y]× J_l(ω)). The f64 twin is `refine::Objective::eval`.
 
 struct Problem {
-    // First pixel of the item's image (4 vec4 per pixel: q0..3, q4..7, q8..11, (logZ, 0, 0, 0)).
-    img_off: u32,
+    // First f32 of the item's res²×12 queries (pixel-major) in `queries`.
+    q_off: u32,
+    // First pixel of the item's log Z in `logz` (x of each cell).
+    logz_off: u32,
     res: u32,
     // First surface point (points: one vec4 each; keys: 3 vec4 each).
     pt_off: u32,
     n_pts: u32,
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
     // fx, fy, cx, cy.
     k: vec4<f32>,
 }
@@ -42,21 +47,27 @@ const PTS_PER_GROUP: u32 = 2048u;
 const FIN_WG: u32 = 64u;
 
 @group(0) @binding(0) var<storage, read> problems: array<Problem>;
-@group(0) @binding(1) var<storage, read> image: array<vec4<f32>>;
-@group(0) @binding(2) var<storage, read> points: array<vec4<f32>>;
-@group(0) @binding(3) var<storage, read> keys: array<vec4<f32>>;
-@group(0) @binding(4) var<storage, read> evals: array<Eval>;
+// The estimator's outputs buffer (or an upload): each item's queries from q_off on.
+@group(0) @binding(1) var<storage, read> queries: array<f32>;
+// The log-partition batch's cells (logZ, ·) (or an upload).
+@group(0) @binding(2) var<storage, read> logz: array<vec2<f32>>;
+@group(0) @binding(3) var<storage, read> points: array<vec4<f32>>;
+@group(0) @binding(4) var<storage, read> keys: array<vec4<f32>>;
+@group(0) @binding(5) var<storage, read> evals: array<Eval>;
 // Per (evaluation, chunk): (Σ f, Σ (R X) × ∂f/∂p), (Σ ∂f/∂p, 0).
-@group(0) @binding(5) var<storage, read_write> partials: array<vec4<f32>>;
-@group(0) @binding(6) var<storage, read_write> result: array<vec4<f32>>;
-@group(0) @binding(7) var<uniform> params: Params;
+@group(0) @binding(6) var<storage, read_write> partials: array<vec4<f32>>;
+@group(0) @binding(7) var<storage, read_write> result: array<vec4<f32>>;
+@group(0) @binding(8) var<uniform> params: Params;
 
 var<workgroup> red_a: array<vec4<f32>, WG>;
 var<workgroup> red_b: array<vec4<f32>, WG>;
 
 fn pixel_f(pb: Problem, pix: u32, k0: vec4<f32>, k1: vec4<f32>, k2: vec4<f32>) -> f32 {
-    let o = (pb.img_off + pix) * 4u;
-    return dot(image[o], k0) + dot(image[o + 1u], k1) + dot(image[o + 2u], k2) - image[o + 3u].x;
+    let o = pb.q_off + pix * 12u;
+    let q0 = vec4<f32>(queries[o], queries[o + 1u], queries[o + 2u], queries[o + 3u]);
+    let q1 = vec4<f32>(queries[o + 4u], queries[o + 5u], queries[o + 6u], queries[o + 7u]);
+    let q2 = vec4<f32>(queries[o + 8u], queries[o + 9u], queries[o + 10u], queries[o + 11u]);
+    return dot(q0, k0) + dot(q1, k1) + dot(q2, k2) - logz[pb.logz_off + pix].x;
 }
 
 // (Σ f, Σ (R X) × ∂f/∂p) and (∂f/∂p, 0) of point i.

@@ -19,6 +19,7 @@
 #![allow(clippy::neg_cmp_op_on_partial_ord, clippy::nonminimal_bool)]
 
 mod bfgs;
+pub mod depth_weights;
 pub mod gpu;
 mod objective;
 
@@ -52,38 +53,105 @@ pub struct RefineProblem<'a> {
     pub pose: Pose,
 }
 
-/// Checks one problem and gives its objective, optimiser scale and θ0.
-fn setup<'a>(p: &'a RefineProblem<'a>) -> Result<(Objective<'a>, SVector<f64, 6>, SVector<f64, 6>)> {
-    let surface = p.surface;
+/// One item whose images are already on the device ([`refine_poses_on_device`]): its queries from float
+/// `q_off` of the queries buffer, its log Z from cell `logz_off` of the log Z buffer.
+pub struct DeviceRefineProblem<'a> {
+    /// Crop side, px.
+    pub res_px: usize,
+    /// First f32 of the res²×12 queries.
+    pub q_off: usize,
+    /// First cell of the res² log Z values.
+    pub logz_off: usize,
+    /// The visible surface at `pose`.
+    pub surface: &'a RefineSurface,
+    /// Crop intrinsics.
+    pub k: Intrinsics,
+    /// Initial pose.
+    pub pose: Pose,
+}
+
+/// Checks a visible surface and gives the optimiser scale and θ0 at `pose`.
+fn start(surface: &RefineSurface, k: &Intrinsics, pose: &Pose) -> Result<(SVector<f64, 6>, SVector<f64, 6>)> {
     if surface.points_mm.is_empty() {
         return Err(Error::invalid("refinement surface", "no visible surface points at the initial pose"));
     }
     if surface.keys.len() != surface.points_mm.len() * EMB_DIM {
         return Err(Error::shape("refinement keys", &[surface.points_mm.len(), EMB_DIM], &[surface.keys.len()]));
     }
+    // Units of ~1 px of image motion: t in z/fx mm, ω in 1/(object radius in px) rad.
+    let z = pose.t_mm.z.max(1.0);
+    let radius = surface.points_mm.iter().map(|x| x.norm()).fold(0.0, f64::max).max(1.0);
+    let (st, sr) = (z / k.fx, z / (k.fx * radius));
+    let scale = SVector::<f64, 6>::new(sr, sr, sr, st, st, st);
+    let mut theta0 = SVector::<f64, 6>::zeros();
+    theta0.fixed_rows_mut::<3>(3).copy_from(&pose.t_mm);
+    Ok((scale, theta0))
+}
+
+/// Checks one host problem and gives its objective, optimiser scale and θ0.
+fn setup<'a>(p: &'a RefineProblem<'a>) -> Result<(Objective<'a>, SVector<f64, 6>, SVector<f64, 6>)> {
+    let (scale, theta0) = start(p.surface, &p.k, &p.pose)?;
     let images = &p.images;
     let n = images.res_px * images.res_px;
     if images.res_px < 2 || images.queries.len() != n * EMB_DIM || images.logz.len() != n {
         return Err(Error::shape("refinement images", &[images.res_px, images.res_px], &[images.logz.len()]));
     }
     let finite = |v: &[f32]| v.iter().all(|x| x.is_finite());
-    if !(finite(images.queries) && finite(images.logz) && finite(&surface.keys)) {
+    if !(finite(images.queries) && finite(images.logz) && finite(&p.surface.keys)) {
         return Err(Error::invalid("refinement inputs", "non-finite query, log Z or key value"));
     }
-    let obj = Objective { images: p.images, surface, k: p.k, r0: p.pose.r };
-    // Units of ~1 px of image motion: t in z/fx mm, ω in 1/(object radius in px) rad.
-    let z = p.pose.t_mm.z.max(1.0);
-    let radius = surface.points_mm.iter().map(|x| x.norm()).fold(0.0, f64::max).max(1.0);
-    let (st, sr) = (z / p.k.fx, z / (p.k.fx * radius));
-    let scale = SVector::<f64, 6>::new(sr, sr, sr, st, st, st);
-    let mut theta0 = SVector::<f64, 6>::zeros();
-    theta0.fixed_rows_mut::<3>(3).copy_from(&p.pose.t_mm);
-    Ok((obj, scale, theta0))
+    Ok((Objective { images: p.images, surface: p.surface, k: p.k, r0: p.pose.r }, scale, theta0))
 }
 
 fn pose_of(theta: &SVector<f64, 6>, r0: &Matrix3<f64>) -> Pose {
     let r = matrix_from_rotvec(&Vector3::new(theta[0], theta[1], theta[2])) * r0;
     Pose::new(r, Vector3::new(theta[3], theta[4], theta[5]))
+}
+
+type Refined = Result<(Pose, BfgsReport)>;
+
+/// Runs the BFGS of every item of `gpu` in lockstep from `starts` ((scale, θ0) per item), one evaluation
+/// dispatch per step. An item whose evaluation is non-finite stops with that error; the others go on.
+fn lockstep(
+    ctx: &crate::gpu::GpuContext,
+    gpu: &gpu::GpuObjectives,
+    starts: &[(SVector<f64, 6>, SVector<f64, 6>)],
+    r0: &[Matrix3<f64>],
+) -> Result<Vec<Refined>> {
+    // The same settings as the f64 path: a looser stall test (1e-6, about f32's resolution) stops BFGS after
+    // its first, short step on real scenes; without it a run ends on a failed line search instead.
+    let settings = BfgsSettings::default();
+    let mut states: Vec<BfgsState> = starts.iter().map(|(sc, th)| BfgsState::new(*th, *sc, settings)).collect();
+    let mut failed: Vec<Option<Error>> = starts.iter().map(|_| None).collect();
+    loop {
+        let reqs: Vec<(usize, SVector<f64, 6>)> = states
+            .iter()
+            .enumerate()
+            .filter(|(j, _)| failed[*j].is_none())
+            .filter_map(|(j, s)| s.request().map(|th| (j, th)))
+            .collect();
+        if reqs.is_empty() {
+            break;
+        }
+        for ((j, _), v) in reqs.iter().zip(gpu.eval(ctx, &reqs)?) {
+            match v {
+                Ok((f, g)) => states[*j].feed(f, g),
+                Err(e) => failed[*j] = Some(e),
+            }
+        }
+    }
+    Ok(states
+        .iter()
+        .zip(failed)
+        .zip(r0)
+        .map(|((st, f), r0)| match f {
+            Some(e) => Err(e),
+            None => {
+                let (x, rep) = st.result();
+                Ok((pose_of(&x, r0), rep))
+            }
+        })
+        .collect())
 }
 
 /// Refines every problem; per-problem input errors come back in their slot. `Cpu`: one f64 BFGS after another.
@@ -93,8 +161,8 @@ pub fn refine_poses(
     ctx: &crate::gpu::GpuContext,
     problems: &[RefineProblem],
     backend: RefineBackend,
-) -> Result<Vec<Result<(Pose, BfgsReport)>>> {
-    let mut out: Vec<Result<(Pose, BfgsReport)>> = Vec::with_capacity(problems.len());
+) -> Result<Vec<Refined>> {
+    let mut out: Vec<Refined> = Vec::with_capacity(problems.len());
     let mut ready = Vec::new();
     for (i, p) in problems.iter().enumerate() {
         match setup(p) {
@@ -113,31 +181,63 @@ pub fn refine_poses(
             }
         }
         RefineBackend::Gpu => {
-            // The same settings as the f64 path: a looser stall test (1e-6, about f32's resolution) stops BFGS after
-            // its first, short step on real scenes; without it a run ends on a failed line search instead.
-            let settings = BfgsSettings::default();
-            for group in gpu::binding_groups(ctx, ready.iter().map(|(_, (o, _, _))| o))? {
+            let sizes = ready.iter().map(|(_, (o, _, _))| (o.images.res_px, o.surface.points_mm.len()));
+            for group in gpu::binding_groups(ctx, sizes, true)? {
                 let objs: Vec<&Objective> = group.iter().map(|&g| &ready[g].1 .0).collect();
                 let gpu = gpu::GpuObjectives::new(ctx, &objs)?;
-                let mut states: Vec<BfgsState> =
-                    group.iter().map(|&g| BfgsState::new(ready[g].1 .2, ready[g].1 .1, settings)).collect();
-                loop {
-                    let reqs: Vec<(usize, SVector<f64, 6>)> =
-                        states.iter().enumerate().filter_map(|(j, s)| s.request().map(|th| (j, th))).collect();
-                    if reqs.is_empty() {
-                        break;
-                    }
-                    let vals = gpu.eval(ctx, &reqs)?;
-                    for ((j, _), (v, g)) in reqs.iter().zip(vals) {
-                        states[*j].feed(v, g);
-                    }
-                }
-                for (&g, st) in group.iter().zip(&states) {
-                    let (x, rep) = st.result();
-                    let (i, (obj, _, _)) = &ready[g];
-                    out[*i] = Ok((pose_of(&x, &obj.r0), rep));
+                let starts: Vec<_> = group.iter().map(|&g| (ready[g].1 .1, ready[g].1 .2)).collect();
+                let r0: Vec<_> = objs.iter().map(|o| o.r0).collect();
+                for (&g, r) in group.iter().zip(lockstep(ctx, &gpu, &starts, &r0)?) {
+                    out[ready[g].0] = r;
                 }
             }
+        }
+    }
+    Ok(out)
+}
+
+/// [`refine_poses`] on the GPU for items whose images are already on the device (`queries`: the estimator's
+/// outputs buffer; `logz`: the log-partition batch's cells): nothing of the images is uploaded or read back.
+pub fn refine_poses_on_device(
+    ctx: &crate::gpu::GpuContext,
+    queries: &crate::gpu::GpuBuffer<f32>,
+    logz: &crate::gpu::GpuBuffer<[f32; 2]>,
+    problems: &[DeviceRefineProblem],
+) -> Result<Vec<Refined>> {
+    let mut out: Vec<Refined> = Vec::with_capacity(problems.len());
+    let mut ready = Vec::new();
+    for (i, p) in problems.iter().enumerate() {
+        let finite_keys = p.surface.keys.iter().all(|x| x.is_finite());
+        match start(p.surface, &p.k, &p.pose) {
+            Ok(_) if !finite_keys => out.push(Err(Error::invalid("refinement inputs", "non-finite key value"))),
+            Ok(s) => {
+                ready.push((i, s));
+                out.push(Err(Error::invalid("refinement", "not run")));
+            }
+            Err(e) => out.push(Err(e)),
+        }
+    }
+    let sizes = ready.iter().map(|&(i, _)| (problems[i].res_px, problems[i].surface.points_mm.len()));
+    for group in gpu::binding_groups(ctx, sizes, false)? {
+        let items: Vec<gpu::DeviceItem> = group
+            .iter()
+            .map(|&g| {
+                let p = &problems[ready[g].0];
+                gpu::DeviceItem {
+                    res_px: p.res_px,
+                    q_off: p.q_off,
+                    logz_off: p.logz_off,
+                    surface: p.surface,
+                    k: p.k,
+                    r0: p.pose.r,
+                }
+            })
+            .collect();
+        let gpu = gpu::GpuObjectives::on_device(ctx, queries, logz, &items)?;
+        let starts: Vec<_> = group.iter().map(|&g| ready[g].1).collect();
+        let r0: Vec<_> = items.iter().map(|it| it.r0).collect();
+        for (&g, r) in group.iter().zip(lockstep(ctx, &gpu, &starts, &r0)?) {
+            out[ready[g].0] = r;
         }
     }
     Ok(out)
