@@ -70,6 +70,7 @@ pub mod gpu;
 pub mod hypotheses;
 pub mod io;
 pub mod nets;
+pub mod outputs;
 pub mod render;
 pub mod report;
 pub mod rng;

@@ -25,10 +25,17 @@
 //! give the exact value to rounding). Where the exact metric itself is beyond f64 (the NLL of (μ − y)/σ = 1e300 is 5e599), the function
 //! errors, naming the metric and the row with the largest contribution; a metric is never NaN or ±∞.
 
+pub mod acts_plots;
+pub mod detections;
 pub mod evaluation;
+pub mod failure;
 pub mod metrics;
+pub mod ranking;
+pub mod recalibrate;
 pub mod reliability;
 pub mod simulation;
+pub mod so3;
+pub mod so3_report;
 pub mod stable;
 pub mod ucs;
 

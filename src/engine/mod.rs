@@ -16,10 +16,12 @@ mod outcome;
 mod result;
 pub mod runner;
 mod simulated;
+mod surface;
 
 pub use outcome::DetectionSkip;
 pub use result::{Detection, DetectionDebug, DetectionResult, ImageResult, StageTimings};
 pub use simulated::SimulatedEnsemble;
+pub use surface::ObjectSurface;
 
 use crate::correspondence::{SurfaceInput, SurfaceSet};
 use crate::ensemble::StatsConfig;

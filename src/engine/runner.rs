@@ -5,6 +5,9 @@
 //! skips the images already there, and a different configuration in the same folder is refused. On resume every
 //! line is checked: an image twice, an image that is not the run's, or a line whose detections are not what this
 //! run gives that image is an error naming the line. One run per folder at a time ([`lock`]).
+//!
+//! A run can be one shard of many ([`Shard`], [`run_dataset_shard`]): every N-th image of the run's order into
+//! its own folder, which `merge` ([`merge_runs`]) joins into the folder the whole run would have written.
 
 use super::{frame_id, Detection, Engine, ImageResult, StageTimings};
 use crate::ensemble::Representation;
@@ -18,6 +21,11 @@ use std::path::{Path, PathBuf};
 
 mod lines;
 pub mod lock;
+mod merge;
+mod shard;
+
+pub use merge::{finished_run, merge_runs, FinishedRun, MergeSummary, MergedShard};
+pub use shard::{Shard, ENV_COUNT, ENV_INDEX, MAX_SHARDS, SHARD_FILE};
 
 /// Where the detections come from.
 #[derive(Clone, Debug, PartialEq)]
@@ -70,6 +78,8 @@ pub struct RunSummary {
     pub timings: StageTimings,
     /// Images run now.
     pub images_run_now: usize,
+    /// Which shard of the run this folder holds (0/1: the whole run).
+    pub shard: Shard,
 }
 
 fn pose_json(p: &Pose) -> Value {
@@ -256,24 +266,31 @@ fn canonical(path: &Path) -> PathBuf {
     std::fs::canonicalize(path).unwrap_or_else(|_| path.to_path_buf())
 }
 
-/// The configuration a rerun in the same folder must match (paths canonical).
-fn run_fingerprint(cfg: &RunConfig) -> Value {
+/// The configuration a rerun in the same folder must match (paths canonical); a shard's adds `shard`, which is
+/// all that the shards of one run differ in (the merge drops it: the whole run's run.json).
+fn run_fingerprint(cfg: &RunConfig, shard: Shard) -> Value {
     let det = match &cfg.detections {
         DetectionSource::GtCrops => DetectionSource::GtCrops,
         DetectionSource::File(p) => DetectionSource::File(canonical(p)),
     };
-    json!({
+    let mut v = json!({
         "dataset": canonical(&cfg.dataset), "split": cfg.split, "detections": format!("{det:?}"),
         "use_depth": cfg.use_depth, "engine": cfg.fingerprint,
-    })
+    });
+    if !shard.is_whole() {
+        v["shard"] = json!(shard);
+    }
+    v
 }
 
 /// Checks the lines of an earlier run against this run: no image twice, every image one of the run's (`all`,
-/// before `max_images`), and each line's detections (count and objects, in order) what this run gives the image.
+/// before `max_images`; a shard's images for a shard), and each line's detections (count and objects, in order)
+/// what this run gives the image.
 fn check_resumed(
     path: &Path,
     lines: &[lines::ImageLine],
     all: &BTreeSet<(u32, u32)>,
+    shard: Shard,
     expected: &mut dyn FnMut(u32, u32) -> Result<Vec<u32>>,
 ) -> Result<()> {
     let mut first: BTreeMap<(u32, u32), usize> = BTreeMap::new();
@@ -287,8 +304,9 @@ fn check_resumed(
             )));
         }
         if !all.contains(&key) {
+            let of = if shard.is_whole() { String::new() } else { format!(" shard {shard}") };
             return Err(at(format!(
-                "scene {} image {} is not an image of this run (the targets, or the split's images)",
+                "scene {} image {} is not an image of this run{of} (the targets, or the split's images)",
                 key.0, key.1
             )));
         }
@@ -310,33 +328,45 @@ fn check_resumed(
 
 /// Runs the engine over the dataset. `progress(images_done, images_total, detections_done)` after each image.
 /// Holds the folder's lock ([`lock`]) while it runs.
-pub fn run_dataset(
+pub fn run_dataset(engine: &Engine, cfg: &RunConfig, progress: impl FnMut(usize, usize, usize)) -> Result<RunSummary> {
+    run_dataset_shard(engine, cfg, Shard::WHOLE, progress)
+}
+
+/// [`run_dataset`] over one shard of the run: the images at positions `shard.index() + k·shard.count()` of
+/// [`run_images`] (after `max_images`). A shard's folder also gets `shard.json` (see [`SHARD_FILE`]); its run.json
+/// names the shard, so a folder never mixes shards, and a resumed shard's lines must be that shard's images.
+pub fn run_dataset_shard(
     engine: &Engine,
     cfg: &RunConfig,
+    shard: Shard,
     mut progress: impl FnMut(usize, usize, usize),
 ) -> Result<RunSummary> {
     let ds = BopDataset::open(&cfg.dataset, &cfg.split)?;
     let objs = engine.object_ids();
     ds.check_target_models(|o| objs.contains(&o), &format!("the engine's objects {objs:?}"))?;
     let all_images = run_images(&ds)?;
-    let all: BTreeSet<(u32, u32)> = all_images.iter().copied().collect();
-    let mut images = all_images;
+    let all: BTreeSet<(u32, u32)> = shard.select(&all_images).into_iter().collect();
+    let mut run_order = all_images;
     if let Some(n) = cfg.max_images {
-        images.truncate(n);
+        run_order.truncate(n);
     }
+    let images = shard.select(&run_order);
     std::fs::create_dir_all(&cfg.out).map_err(|e| Error::io(&cfg.out, e))?;
     let _lock = lock::take(&cfg.out)?;
     let run_json = cfg.out.join("run.json");
     let jsonl = cfg.out.join("images.jsonl");
-    let fingerprint = run_fingerprint(cfg);
+    let fingerprint = run_fingerprint(cfg, shard);
     if run_json.is_file() {
         let old: Value =
             serde_json::from_str(&std::fs::read_to_string(&run_json).map_err(|e| Error::io(&run_json, e))?)
                 .map_err(|e| Error::parse(&run_json, "json", e.to_string()))?;
-        if old != fingerprint {
+        if let Some((field, was, now)) = shard::first_difference(&old, &fingerprint) {
             return Err(Error::invalid(
                 run_json.display().to_string(),
-                "this folder holds a run with a different configuration: pass another --out, or delete it to restart",
+                format!(
+                    "this folder holds a run with a different configuration ({field}: {was} there, {now} now): pass \
+                     another --out, or delete it to restart"
+                ),
             ));
         }
     } else {
@@ -344,10 +374,13 @@ pub fn run_dataset(
         std::fs::write(&run_json, fingerprint.to_string()).map_err(|e| Error::io(&run_json, e))?;
     }
     let members = engine.members();
+    if !shard.is_whole() {
+        shard::ShardFile { images: run_order.clone(), members, shard }.write(&cfg.out)?;
+    }
     let file_dets = detections_by_image(&cfg.detections)?;
     let mut scenes: BTreeMap<u32, crate::io::bop::Scene> = BTreeMap::new();
     let mut done = lines::read_lines(&jsonl, members)?;
-    check_resumed(&jsonl, &done, &all, &mut |scene_id, im_id| {
+    check_resumed(&jsonl, &done, &all, shard, &mut |scene_id, im_id| {
         if let std::collections::btree_map::Entry::Vacant(e) = scenes.entry(scene_id) {
             e.insert(ds.scene(scene_id)?);
         }
@@ -411,5 +444,6 @@ pub fn run_dataset(
         images_jsonl: jsonl,
         timings,
         images_run_now: run_now,
+        shard,
     })
 }

@@ -46,10 +46,10 @@ pub mod torch_ckpt;
 pub mod weights;
 
 pub use backend::{MemberOutputs, NetsBackend, Networks};
-pub use outputs::{Crop, CropOutput, ForwardOutput, KeyJob};
 pub use conv::ConvKernel;
 pub use cpu::{rotate_back_hwc, rotate_chw};
 pub use key_net::KeyNet;
+pub use outputs::{Crop, CropOutput, ForwardOutput, KeyJob};
 pub use query_net::QueryNet;
 pub use weights::MemberWeights;
 

@@ -66,4 +66,3 @@ impl ForwardOutput {
         Ok((0..self.n_members).map(|_| it.by_ref().take(self.n_crops).collect()).collect())
     }
 }
-

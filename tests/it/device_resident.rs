@@ -156,7 +156,7 @@ fn depth_weight_kernel_matches_its_f64_reference() {
     }
     eprintln!("depth weights: max relative error {worst:.2e}");
     // A block past the end is an error, not a read out of bounds.
-    let e = depth_weights(ctx(), &outputs, &[(outputs.len() - 10, 7)]).err().expect("outside");
+    let e = depth_weights(ctx(), &outputs, &[(outputs.len() - 10, 7)]).expect_err("outside");
     assert!(e.to_string().contains("depth weights item 0"), "{e}");
 }
 
@@ -187,6 +187,6 @@ fn batched_key_passes_equal_one_pass_each_in_one_submission_and_one_readback() {
     }
     // An unknown member or object names the job.
     let bad = [KeyJob { member: 2, object: 0, points: &sets[0].2 }];
-    let err = e.keys_many(&own, &bad).err().expect("bad member");
+    let err = e.keys_many(&own, &bad).expect_err("bad member");
     assert!(err.to_string().contains("key job 0"), "{err}");
 }

@@ -1,8 +1,8 @@
 //! `posemble bop-eval`, `posemble pose-error`, `posemble paper-table`: BOP19 evaluation of results CSVs, batch pose
 //! errors for scripting, and the seed paper's Table 1 for an ensemble's members.
 
-use anyhow::{Context, Result};
-use posemble::bop::eval::{evaluate, DomainFilter, EvalConfig, EvalReport};
+use anyhow::Result;
+use posemble::bop::eval::{DomainFilter, EvalConfig, EvalReport};
 use posemble::bop::json::Json;
 use posemble::bop::pose_error::{re_deg, te, ErrorModel};
 use posemble::bop::vsd::{depth_to_distance_mm, vsd, VsdParams};
@@ -11,6 +11,7 @@ use posemble::gpu::GpuContext;
 use posemble::io::models_info::read_models_info;
 use posemble::io::results_csv::{read_results_csv, write_results_csv};
 use posemble::render::{GpuMesh, Renderer};
+use posemble::report::run::evaluate_results_csv;
 use posemble::{Error, Intrinsics, Pose};
 use serde_json::{json, Value};
 use std::collections::BTreeMap;
@@ -45,7 +46,8 @@ impl EvalArgs {
     }
 }
 
-fn bar(total: u64, what: &str) -> indicatif::ProgressBar {
+/// A progress bar over the estimates of one evaluation, labelled `what`.
+pub(crate) fn progress_bar(total: u64, what: &str) -> indicatif::ProgressBar {
     let b = indicatif::ProgressBar::new(total);
     b.set_style(
         indicatif::ProgressStyle::with_template(&format!(
@@ -56,6 +58,7 @@ fn bar(total: u64, what: &str) -> indicatif::ProgressBar {
     b
 }
 
+/// [`evaluate_results_csv`] with `args`' settings and a progress bar.
 pub fn run_eval(
     args: &EvalArgs,
     results_csv: &Path,
@@ -63,13 +66,11 @@ pub fn run_eval(
     label: &str,
 ) -> Result<EvalReport> {
     let cfg = args.config()?;
-    let results = read_results_csv(results_csv)?;
-    let pb = bar(0, label);
-    let rep = evaluate(gpu, &args.dataset, &results, &cfg, |done, total| {
+    let pb = progress_bar(0, label);
+    let rep = evaluate_results_csv(gpu, &args.dataset, results_csv, &cfg, |done, total| {
         pb.set_length(total);
         pb.set_position(done);
-    })
-    .with_context(|| format!("evaluating {}", results_csv.display()))?;
+    })?;
     pb.finish_and_clear();
     Ok(rep)
 }

@@ -3,19 +3,29 @@
 
 use anyhow::Result;
 use clap::Args;
-use posemble::calibration::evaluation::{evaluate_dataset, DomainReport, EvalConfig};
+use posemble::calibration::acts_plots::{plot_failure, plot_so3};
+use posemble::calibration::detections::{
+    collect_detections, load_error_models, DetectionRecord, CORRECT_MSSD_FRACTION,
+};
+use posemble::calibration::evaluation::{evaluate_dataset, match_members, EvalConfig};
+use posemble::calibration::failure::{failure_reports, REPORT_COVERAGES};
 use posemble::calibration::metrics::MAX_BINS;
+use posemble::calibration::recalibrate::{evaluate_recalibration, Recalibration, Selection};
 use posemble::calibration::simulation::MAX_TARGETS;
 use posemble::calibration::simulation::{expected_ucs_calibrated, simulate, SigmaSimConfig};
+use posemble::calibration::so3_report::so3_reports;
 use posemble::calibration::{all_metrics_rows, reliability_diagram, ucs_levels, MetricsConfig, ProportionType};
 use posemble::ensemble::{ensemble_stats, ContinuousMode, EnsembleStats, MemberPose, RotationMean, StatsConfig};
 use posemble::io::bop::BopDataset;
 use posemble::io::models_info::read_models_info;
-use posemble::io::results_csv::read_results_csv;
+use posemble::io::models_info::ModelInfo;
+use posemble::io::results_csv::{read_results_csv, PoseResult};
+use posemble::report::domain_plots::plots_for_domain;
 use posemble::report::finite::check_finite;
 use posemble::report::plots::{plot_reliability, plot_ucs_vs_sigma, Curve};
 use posemble::{Error, Pose};
 use serde_json::{json, Value};
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 /// `posemble calibrate` arguments.
@@ -88,6 +98,28 @@ pub struct UncertaintyArgs {
     /// Delta degrees of freedom of the ensemble std.
     #[arg(long, default_value_t = 0)]
     ddof: usize,
+    /// Failure and out-of-domain detection from the spread: AUROC, risk–coverage, AURC and AR at 50/80/100 %
+    /// coverage (failure.json, failure_*.png).
+    #[arg(long)]
+    failure: bool,
+    /// SO(3)-aware calibration: χ²(3) CDF values of the so(3) rotation and 3-D translation Gaussians (so3.json,
+    /// reliability_so3_*.png).
+    #[arg(long)]
+    so3: bool,
+    /// Fit σ' = s·σ per representation on this split ("half", "all" or "scenes:A,B,…") and report UCS and NLL
+    /// before and after on the rest (recalibration.json: the scales file; recalibration_report.json).
+    #[arg(long)]
+    recalibrate_on: Option<String>,
+    /// With --recalibrate-on: also fit Kuleshov's isotonic maps of the CDF values.
+    #[arg(long)]
+    isotonic: bool,
+    /// A scales file (recalibration.json) applied before --failure / --so3; calibrated.json has UCS and NLL
+    /// before and after on every detection.
+    #[arg(long)]
+    calibration: Option<PathBuf>,
+    /// Models folder of the BOP errors (MSSD, MSPD) (default: DATASET/models_eval/, else DATASET/models/).
+    #[arg(long)]
+    models: Option<PathBuf>,
 }
 
 /// Most `ucs-sim --repeats`: 1000 seeds put the standard error of the mean UCS at ~3 % of its spread.
@@ -336,43 +368,6 @@ pub fn ensemble_stats_cmd(a: &EnsembleStatsArgs) -> Result<Value> {
     Ok(result)
 }
 
-pub fn plots_for_domain(out: &Path, d: &DomainReport) -> Result<Vec<PathBuf>> {
-    let mut files = Vec::new();
-    if d.representations.is_empty() {
-        return Ok(files);
-    }
-    let title_domain = d.domain.replace('_', "-");
-    let mut pooled = Vec::new();
-    for r in &d.representations {
-        let mut curves: Vec<Curve<'_>> = r
-            .components
-            .iter()
-            .map(|c| Curve { label: c.component.clone(), diagram: &c.reliability, ucs: c.metrics.ucs })
-            .collect();
-        if let Some(p) = &r.pooled {
-            curves.push(Curve { label: "pooled".into(), diagram: &p.reliability, ucs: p.metrics.ucs });
-            pooled.push(Curve { label: r.representation.clone(), diagram: &p.reliability, ucs: p.metrics.ucs });
-        }
-        let f = out.join(format!("reliability_{}_{}.png", d.domain, r.representation));
-        plot_reliability(
-            &f,
-            &format!("{} — {} ({} instances)", r.representation, title_domain, d.instances),
-            "expected confidence level p",
-            &curves,
-        )?;
-        files.push(f);
-    }
-    let f = out.join(format!("reliability_{}_representations.png", d.domain));
-    plot_reliability(
-        &f,
-        &format!("Pooled per representation — {} ({} instances)", title_domain, d.instances),
-        "expected confidence level p",
-        &pooled,
-    )?;
-    files.push(f);
-    Ok(files)
-}
-
 /// `posemble uncertainty`.
 pub fn uncertainty(a: &UncertaintyArgs) -> Result<Value> {
     check_bins(a.bins)?;
@@ -425,9 +420,108 @@ pub fn uncertainty(a: &UncertaintyArgs) -> Result<Value> {
             json!({ "domain": d.domain, "instances": d.instances, "zero_sigma_dropped": d.zero_sigma_dropped, "pooled": reps })
         })
         .collect();
-    Ok(
-        json!({ "members": csvs.len(), "unmatched_gt_instances": unmatched, "domains": summary, "json": json_path, "plots": files }),
-    )
+    let mut out = json!({ "members": csvs.len(), "unmatched_gt_instances": unmatched, "domains": summary, "json": json_path, "plots": files });
+    if a.failure || a.so3 || a.recalibrate_on.is_some() || a.calibration.is_some() {
+        out["acts"] = uncertainty_acts(a, &dataset, &members, &models, &cfg.stats)?;
+    }
+    Ok(out)
+}
+
+fn write_json(path: &Path, v: &Value) -> Result<PathBuf> {
+    check_finite(&path.display().to_string(), v)?;
+    std::fs::write(path, serde_json::to_string_pretty(v)?).map_err(|e| Error::io(path, e))?;
+    Ok(path.to_path_buf())
+}
+
+/// The `--failure`, `--so3`, `--recalibrate-on` and `--calibration` parts of `posemble uncertainty`.
+fn uncertainty_acts(
+    a: &UncertaintyArgs,
+    dataset: &BopDataset,
+    members: &[Vec<PoseResult>],
+    models: &BTreeMap<u32, ModelInfo>,
+    stats: &StatsConfig,
+) -> Result<Value> {
+    let error_models = load_error_models(&a.dataset, a.models.as_deref())?;
+    let (instances, _) = match_members(dataset, members)?;
+    let (raw, skipped) = collect_detections(dataset, &instances, models, &error_models, stats, 2)?;
+    let mut v = json!({ "detections": raw.len(), "skipped_single_member": skipped });
+    let mut files = Vec::new();
+    let mut records = raw.clone();
+    if let Some(path) = &a.calibration {
+        let recal = Recalibration::read(path)?;
+        records = raw.iter().map(|r| recal.scales.apply(r)).collect();
+        let all: Vec<&DetectionRecord> = raw.iter().collect();
+        let rep = evaluate_recalibration(&all, &recal, a.ucs_step)?;
+        let doc = json!({ "calibration": path, "in_sample": false, "domains": rep });
+        files.push(write_json(&a.out.join("calibrated.json"), &doc)?);
+        v["calibrated"] = json!(rep.iter().find(|d| d.domain == "all").map(|d| &d.targets));
+    }
+    if a.failure {
+        let reps = failure_reports(&records)?;
+        let rows = records.iter().map(|r| r.row()).collect::<Result<Vec<_>, _>>()?;
+        let doc = json!({ "correct_mssd_fraction": CORRECT_MSSD_FRACTION, "coverages": REPORT_COVERAGES,
+                          "domains": reps, "detections": rows });
+        files.push(write_json(&a.out.join("failure.json"), &doc)?);
+        for r in &reps {
+            files.extend(plot_failure(&a.out, r)?);
+        }
+        let short: Vec<Value> = reps
+            .iter()
+            .map(|d| {
+                let scores: Vec<Value> = d
+                    .scores
+                    .iter()
+                    .map(|s| {
+                        json!({ "score": s.score, "auroc_wrong": s.auroc_wrong,
+                    "auroc_out_of_domain": s.auroc_out_of_domain, "aurc": s.aurc, "ar_at_coverage": s.ar_at_coverage })
+                    })
+                    .collect();
+                json!({ "domain": d.domain, "detections": d.detections, "wrong": d.wrong, "oracle_aurc": d.oracle_aurc,
+                        "random_aurc": d.random_aurc, "scores": scores })
+            })
+            .collect();
+        v["failure"] = json!(short);
+    }
+    if a.so3 {
+        let reps = so3_reports(&records, a.ucs_step)?;
+        files.push(write_json(&a.out.join("so3.json"), &json!({ "domains": reps }))?);
+        for r in &reps {
+            files.push(plot_so3(&a.out, r)?);
+        }
+        let short: Vec<Value> = reps
+            .iter()
+            .map(|d| {
+                let g = |c: &posemble::calibration::so3_report::GaussianCalibration| {
+                    json!({ "ucs": c.ucs, "count": c.count,
+                    "regularised": c.regularised, "mean_d2": c.mean_d2, "ks": c.ks, "nll": c.nll,
+                    "ucs_exchangeable": c.exchangeable.as_ref().map(|e| e.ucs) })
+                };
+                json!({ "domain": d.domain, "so3_rotation": g(&d.so3_rotation), "translation_3d": g(&d.translation_3d),
+                        "per_component_pooled_ucs": d.per_component_pooled_ucs })
+            })
+            .collect();
+        v["so3"] = json!(short);
+    }
+    if let Some(split) = &a.recalibrate_on {
+        let sel = Selection::parse("--recalibrate-on", split)?;
+        let (cal, held) = sel.partition(&raw);
+        let recal = Recalibration::fit(&cal, &sel.text(), a.isotonic)?;
+        let mut doc = recal.to_json();
+        doc["poses"] = json!(a.poses);
+        doc["dataset"] = json!(a.dataset);
+        let scales_file = write_json(&a.out.join("recalibration.json"), &doc)?;
+        let rep = evaluate_recalibration(&held, &recal, a.ucs_step)?;
+        let in_sample = sel == Selection::All;
+        let report = json!({ "selection": sel.text(), "in_sample": in_sample, "calibration_detections": cal.len(),
+                             "held_out_detections": held.len(), "domains": rep });
+        files.push(write_json(&a.out.join("recalibration_report.json"), &report)?);
+        v["recalibration"] = json!({ "scales_file": scales_file, "scales": doc["scales"], "in_sample": in_sample,
+            "calibration_detections": cal.len(), "held_out_detections": held.len(),
+            "held_out_all": rep.iter().find(|d| d.domain == "all").map(|d| &d.targets) });
+        files.push(scales_file);
+    }
+    v["files"] = json!(files);
+    Ok(v)
 }
 
 /// `posemble ucs-sim`.

@@ -206,6 +206,7 @@ pub fn demo(a: &DemoArgs) -> Result<Value> {
         no_query_calibration: false,
         no_eval: false,
         no_vsd: a.no_vsd,
+        calibration: None,
         out: a.out.join("run"),
         engine: engine.clone(),
     };

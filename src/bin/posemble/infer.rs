@@ -1,18 +1,18 @@
-//! `posemble infer`, `posemble estimate`, `posemble debug`: the engine over a dataset, its reports (BOP AR per
-//! member and for the ensemble mean, calibration per representation), and the debug view (`demo` is in demo.rs).
+//! `posemble infer`, `posemble estimate`, `posemble debug`: the engine over a dataset (the whole run or one shard
+//! of it), its reports (BOP AR per member and for the ensemble mean, calibration per representation; `posemble
+//! report` makes them from a finished folder), and the debug view (`demo` is in demo.rs).
 
-use crate::bop_eval::EvalArgs;
-use crate::calibration::plots_for_domain;
 use anyhow::{Context, Result};
-use posemble::calibration::evaluation::{evaluate_dataset, DomainReport, EvalConfig as CalEvalConfig};
-use posemble::engine::runner::{image_detections, run_dataset, run_images, DetectionSource, RunConfig, RunSummary};
+use posemble::calibration::evaluation::DomainReport;
+use posemble::engine::runner::{
+    image_detections, run_dataset_shard, run_images, DetectionSource, RunConfig, RunSummary, Shard,
+};
 use posemble::engine::{limits, DetectionResult, Engine, EngineConfig, MemberSource, SimulatedEnsemble};
 use posemble::ensemble::Representation;
 use posemble::gpu::GpuContext;
 use posemble::io::bop::BopDataset;
 use posemble::io::models::ModelSet;
-use posemble::io::models_info::read_models_info;
-use posemble::io::results_csv::read_results_csv;
+use posemble::report::{run_reports, RunReports, RunReportsConfig};
 use posemble::Error;
 use serde_json::{json, Value};
 use std::collections::BTreeMap;
@@ -208,11 +208,43 @@ pub struct InferArgs {
     /// Skip VSD in the BOP evaluation (faster; AR_VSD and AR are then null).
     #[arg(long)]
     pub no_vsd: bool,
+    /// A scales file from `posemble uncertainty --recalibrate-on` (recalibration.json): after the run, writes
+    /// OUT/calibrated/images.jsonl with each detection's ensemble std scaled per representation.
+    #[arg(long)]
+    pub calibration: Option<PathBuf>,
     /// Output folder (resumable: rerun the same command to continue).
     #[arg(long)]
     pub out: PathBuf,
     #[command(flatten)]
     pub engine: EngineOpts,
+}
+
+/// `infer` / `estimate` with the shard options (apart from [`InferArgs`], which `demo` builds for a whole run).
+#[derive(clap::Args, Clone, Debug)]
+pub struct ShardedInferArgs {
+    #[command(flatten)]
+    pub infer: InferArgs,
+    /// Run shard I of N only: the images at positions I, I + N, I + 2N, … of the run's order (sorted by scene and
+    /// image id, after --max-images), each shard into its own --out; `posemble merge` joins the folders into the
+    /// whole run's. The reports are made after the merge (`posemble report`).
+    #[arg(long, value_name = "I/N", conflicts_with = "shard_from_env")]
+    pub shard: Option<Shard>,
+    /// Take the shard from the environment of an array job: POSEMBLE_SHARD_INDEX with POSEMBLE_SHARD_COUNT; a
+    /// SLURM array's SLURM_ARRAY_TASK_ID (less SLURM_ARRAY_TASK_MIN) of SLURM_ARRAY_TASK_COUNT; or a Kubernetes
+    /// indexed Job's JOB_COMPLETION_INDEX with POSEMBLE_SHARD_COUNT (set to the Job's completions).
+    #[arg(long)]
+    pub shard_from_env: bool,
+}
+
+impl ShardedInferArgs {
+    /// The shard to run and where it came from (None: the whole run).
+    fn shard(&self) -> Result<Option<(Shard, String)>> {
+        if self.shard_from_env {
+            let (s, from) = Shard::from_env(|k| std::env::var(k).ok()).context("--shard-from-env")?;
+            return Ok(Some((s, from)));
+        }
+        Ok(self.shard.map(|s| (s, "--shard".to_string())))
+    }
 }
 
 fn models_dir(dataset: &Path, models: Option<&Path>) -> PathBuf {
@@ -255,9 +287,17 @@ fn per_detection_ms(s: &RunSummary) -> Value {
     })
 }
 
-/// `posemble infer` (and `estimate` with `eval = false`).
+/// `posemble infer` (and `estimate` with `eval = false`) over the whole run.
 pub fn infer_run(a: &InferArgs, eval: bool) -> Result<InferOutput> {
+    infer_run_shard(a, None, eval)
+}
+
+/// [`infer_run`] over one shard (`shard`: it and where it came from). A shard's folder gets no reports: they need
+/// every image (merge the shards, then `posemble report`).
+fn infer_run_shard(a: &InferArgs, shard: Option<(Shard, String)>, eval: bool) -> Result<InferOutput> {
     a.engine.normalised().config()?;
+    // A bad scales file fails before the engine starts, naming the file and field.
+    let recal = a.calibration.as_ref().map(posemble::calibration::recalibrate::Recalibration::read).transpose()?;
     let ctx = GpuContext::shared()?;
     let mdir = models_dir(&a.dataset, a.models.as_deref());
     let models = ModelSet::load(&mdir)?;
@@ -277,7 +317,8 @@ pub fn infer_run(a: &InferArgs, eval: bool) -> Result<InferOutput> {
     eprintln!("posemble: {} ensemble of {} members on {}", label, engine.members(), ctx.info.name);
     let bar = progress_bar(0);
     let t0 = std::time::Instant::now();
-    let summary = run_dataset(&engine, &cfg, |done, total, dets| {
+    let (shard, shard_from) = shard.map_or((Shard::WHOLE, None), |(s, from)| (s, Some(from)));
+    let summary = run_dataset_shard(&engine, &cfg, shard, |done, total, dets| {
         bar.set_length(total as u64);
         bar.set_position(done as u64);
         let s = t0.elapsed().as_secs_f64().max(1e-9);
@@ -292,16 +333,26 @@ pub fn infer_run(a: &InferArgs, eval: bool) -> Result<InferOutput> {
         "per_detection_ms": per_detection_ms(&summary),
         "seconds": t0.elapsed().as_secs_f64(),
     });
+    if let Some(from) = shard_from {
+        v["shard"] = json!(shard.to_string());
+        v["shard_from"] = json!(from);
+    }
     let mut calibration = Vec::new();
     let ds = BopDataset::open(&a.dataset, &a.test_split)?;
     let has_gt = ds.targets.is_some() && ds.scene_ids.iter().all(|&s| ds.scene(s).is_ok_and(|sc| sc.gt.is_some()));
-    if eval && !a.no_eval && has_gt {
-        let (bop, cal) = reports(ctx, engine.renderer(), a, &summary)?;
-        v["bop"] = bop.0;
-        v["bop_files"] = bop.1;
-        v["calibration"] = cal.0;
-        v["calibration_files"] = cal.1;
-        calibration = cal.2;
+    if eval && !a.no_eval && !shard.is_whole() {
+        v["reports"] = json!(format!(
+            "skipped: shard {shard} holds part of the run; merge the shards (posemble merge), then posemble report"
+        ));
+    } else if eval && !a.no_eval && has_gt {
+        let r = reports(ctx, engine.renderer(), &report_config(a), &summary)?;
+        // bop, bop_files, calibration, calibration_files.
+        if let Value::Object(m) = serde_json::to_value(&r)? {
+            for (k, x) in m {
+                v[k] = x;
+            }
+        }
+        calibration = r.domains;
         if cfg.detections == DetectionSource::GtCrops && !a.no_query_calibration {
             v["query_calibration"] =
                 crate::query_cal::query_calibration(&mut engine, &models, &ds, &a.out, a.max_images)?;
@@ -309,107 +360,67 @@ pub fn infer_run(a: &InferArgs, eval: bool) -> Result<InferOutput> {
     } else if eval && !a.no_eval {
         v["reports"] = json!("skipped: the dataset has no GT (scene_gt.json, targets)");
     }
+    if let (Some(recal), Some(file)) = (&recal, &a.calibration) {
+        let dir = a.out.join("calibrated");
+        let n = posemble::calibration::recalibrate::recalibrate_images_jsonl(
+            recal,
+            &a.out.join("images.jsonl"),
+            &dir.join("images.jsonl"),
+        )?;
+        let p = dir.join("recalibration.json");
+        std::fs::write(&p, serde_json::to_string_pretty(&recal.to_json())?).map_err(|e| Error::io(&p, e))?;
+        v["recalibration"] = json!({ "file": file, "detections": n, "images_jsonl": dir.join("images.jsonl") });
+    }
     let path = a.out.join("summary.json");
     std::fs::write(&path, serde_json::to_string_pretty(&v)?).map_err(|e| Error::io(&path, e))?;
     v["summary_json"] = json!(path);
     Ok(InferOutput { summary, value: v, calibration })
 }
 
-type Reports = ((Value, Value), (Value, Value, Vec<DomainReport>));
-
-fn reports(ctx: &GpuContext, renderer: &posemble::render::Renderer, a: &InferArgs, s: &RunSummary) -> Result<Reports> {
-    // BOP: every member and the ensemble mean.
-    let eval_args = EvalArgs {
+fn report_config(a: &InferArgs) -> RunReportsConfig {
+    RunReportsConfig {
         dataset: a.dataset.clone(),
-        targets: None,
-        split: "all".into(),
         test_split: a.test_split.clone(),
         models: a.models.clone(),
-        no_vsd: a.no_vsd,
-        vsd_delta_mm: 15.0,
-    };
-    let bop_dir = a.out.join("bop");
-    std::fs::create_dir_all(&bop_dir).map_err(|e| Error::io(&bop_dir, e))?;
-    let mut files = Vec::new();
-    // One evaluation: run, write bop/NAME.json, return the summary.
-    let mut eval_to = |args: &EvalArgs, csv: &Path, label: &str, name: &str| -> Result<Value> {
-        let rep = crate::bop_eval::run_eval(args, csv, Some((ctx, renderer)), label)?;
-        let p = bop_dir.join(format!("{name}.json"));
-        std::fs::write(&p, rep.to_json().to_pretty()).map_err(|e| Error::io(&p, e))?;
-        files.push(p);
-        Ok(rep.summary())
-    };
-    let ar_of =
-        |v: &Value| json!({ "AR": v["AR"], "AR_VSD": v["AR_VSD"], "AR_MSSD": v["AR_MSSD"], "AR_MSPD": v["AR_MSPD"] });
-    let mut member_ar = Vec::new();
-    for (i, csv) in s.member_csvs.iter().enumerate() {
-        member_ar.push(eval_to(&eval_args, csv, &format!("bop member {i:02}"), &format!("member_{i:02}"))?);
+        out: a.out.clone(),
+        compute_vsd: !a.no_vsd,
     }
-    let ens = eval_to(&eval_args, &s.ensemble_csv, "bop ensemble", "ensemble_mean")?;
-    // The paper's split: the ensemble mean on in-domain and on out-of-domain GT instances only.
-    let mut by_domain = serde_json::Map::new();
-    for dom in ["in-domain", "out-of-domain"] {
-        let args = EvalArgs { split: dom.into(), ..eval_args.clone() };
-        let name = format!("ensemble_mean_{}", dom.replace('-', "_"));
-        by_domain.insert(dom.into(), ar_of(&eval_to(&args, &s.ensemble_csv, &format!("bop ensemble {dom}"), &name)?));
-    }
-    let field = |v: &Value, k: &str| v.get(k).and_then(Value::as_f64);
-    let mut baseline = serde_json::Map::new();
-    for k in ["AR", "AR_VSD", "AR_MSSD", "AR_MSPD"] {
-        let xs: Vec<f64> = member_ar.iter().filter_map(|v| field(v, k)).collect();
-        if !xs.is_empty() {
-            let m = xs.iter().sum::<f64>() / xs.len() as f64;
-            let sd = (xs.iter().map(|x| (x - m).powi(2)).sum::<f64>() / xs.len() as f64).sqrt();
-            baseline.insert(k.into(), json!({ "mean": m, "std": sd }));
-        }
-    }
-    let bop = json!({
-        "ensemble_mean": ar_of(&ens),
-        "ensemble_mean_by_domain": by_domain,
-        "members_mean_std": baseline,
-        "members": member_ar.iter().map(ar_of).collect::<Vec<_>>(),
-    });
+}
 
-    // Calibration over the member CSVs.
-    let members = s.member_csvs.iter().map(read_results_csv).collect::<Result<Vec<_>, _>>()?;
-    let ds = BopDataset::open(&a.dataset, &a.test_split)?;
-    let mdir = models_dir(&a.dataset, a.models.as_deref());
-    let info = read_models_info(mdir.join("models_info.json"))?;
-    let (domains, unmatched) = evaluate_dataset(&ds, &members, &info, &CalEvalConfig::default())?;
-    let cal_dir = a.out.join("calibration");
-    std::fs::create_dir_all(&cal_dir).map_err(|e| Error::io(&cal_dir, e))?;
-    let mut plots = Vec::new();
-    for d in &domains {
-        plots.extend(plots_for_domain(&cal_dir, d)?);
+/// The BOP and calibration reports of a finished run, one progress bar per BOP evaluation.
+pub fn reports(
+    ctx: &GpuContext,
+    renderer: &posemble::render::Renderer,
+    cfg: &RunReportsConfig,
+    s: &RunSummary,
+) -> Result<RunReports> {
+    let mut bar: Option<(String, indicatif::ProgressBar)> = None;
+    let r = run_reports(ctx, renderer, cfg, s, |label, done, total| {
+        if bar.as_ref().is_none_or(|(l, _)| l != label) {
+            if let Some((_, b)) = bar.take() {
+                b.finish_and_clear();
+            }
+            bar = Some((label.to_string(), crate::bop_eval::progress_bar(total, label)));
+        }
+        if let Some((_, b)) = &bar {
+            b.set_length(total);
+            b.set_position(done);
+        }
+    });
+    if let Some((_, b)) = bar {
+        b.finish_and_clear();
     }
-    let jp = cal_dir.join("uncertainty.json");
-    std::fs::write(
-        &jp,
-        serde_json::to_string_pretty(&json!({ "unmatched_gt_instances": unmatched, "domains": domains }))?,
-    )
-    .map_err(|e| Error::io(&jp, e))?;
-    let ucs: Vec<Value> = domains
-        .iter()
-        .map(|d| {
-            let reps: serde_json::Map<String, Value> = d
-                .representations
-                .iter()
-                .filter_map(|r| r.pooled.as_ref().map(|p| (r.representation.clone(), json!(p.metrics.ucs))))
-                .collect();
-            json!({ "domain": d.domain, "instances": d.instances, "ucs_pooled": reps })
-        })
-        .collect();
-    Ok(((bop, json!(files)), (json!(ucs), json!({ "json": jp, "plots": plots }), domains)))
+    Ok(r?)
 }
 
 /// `posemble infer`.
-pub fn infer(a: &InferArgs) -> Result<Value> {
-    Ok(infer_run(a, true)?.value)
+pub fn infer(a: &ShardedInferArgs) -> Result<Value> {
+    Ok(infer_run_shard(&a.infer, a.shard()?, true)?.value)
 }
 
 /// `posemble estimate`: per detection and member the poses (images.jsonl) and BOP19 CSVs, no reports.
-pub fn estimate(a: &InferArgs) -> Result<Value> {
-    Ok(infer_run(a, false)?.value)
+pub fn estimate(a: &ShardedInferArgs) -> Result<Value> {
+    Ok(infer_run_shard(&a.infer, a.shard()?, false)?.value)
 }
 
 /// `posemble debug` arguments.

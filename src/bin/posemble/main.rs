@@ -7,7 +7,9 @@ mod bop_eval;
 mod calibration;
 mod debug_view;
 mod demo;
+mod estimate_outputs;
 mod infer;
+mod merge;
 mod nets;
 
 use anyhow::{Context, Result};
@@ -123,10 +125,20 @@ enum Cmd {
     Demo(demo::DemoArgs),
     /// Run an ensemble over a BOP dataset: one BOP19 CSV per member and for the ensemble mean, a JSON line per
     /// image with every detection's member poses, mean and standard deviations, and (where the dataset has GT)
-    /// the BOP and calibration reports. Resumable: rerun the same command to continue.
-    Infer(infer::InferArgs),
+    /// the BOP and calibration reports. Resumable: rerun the same command to continue. `--shard I/N` runs one
+    /// shard of the images (for many machines; `merge` joins the shards).
+    Infer(infer::ShardedInferArgs),
     /// Per detection (or GT crop) and member, the poses as JSON lines and BOP19 CSVs (infer without reports).
-    Estimate(infer::InferArgs),
+    Estimate(infer::ShardedInferArgs),
+    /// Joins the run folders of `infer --shard I/N` into the folder the whole run writes (images.jsonl, member and
+    /// ensemble CSVs, run.json), after checking they are one run's shards, each image once, none missing.
+    Merge(merge::MergeArgs),
+    /// The reports of a finished run folder (merged or not): BOP AR per member and of the mean, calibration per
+    /// representation, as `infer` writes them.
+    Report(merge::ReportArgs),
+    /// The estimator and ensemble statistics on your own network outputs in .npy files (layout: README.md, "Your
+    /// own network outputs"): per member pose, score and counts, and the ensemble's mean and std (JSON).
+    EstimateOutputs(estimate_outputs::EstimateOutputsArgs),
     /// The debug view of one detection, rendered headless with egui to a PNG.
     Debug(infer::DebugArgs),
     /// Per-stage throughput for N ∈ {1, 5, 10} members against the device's measured FLOP and byte floors;
@@ -294,6 +306,9 @@ fn run(cli: Cli) -> Result<Value> {
         Cmd::Demo(a) => demo::demo(&a),
         Cmd::Infer(a) => infer::infer(&a),
         Cmd::Estimate(a) => infer::estimate(&a),
+        Cmd::Merge(a) => merge::merge(&a),
+        Cmd::Report(a) => merge::report(&a),
+        Cmd::EstimateOutputs(a) => estimate_outputs::estimate_outputs_cmd(&a),
         Cmd::Debug(a) => infer::debug(&a),
         Cmd::Bench(a) => bench::bench(&a),
         Cmd::Train(a) => train::run(&a),
