@@ -62,6 +62,9 @@ def binary():
         else:
             b = distributed.find_binary(max(built, key=lambda c: c.stat().st_mtime))
     except FileNotFoundError as e:
+        if os.environ.get("POSEMBLE_BIN"):
+            # The test command named the binary (scripts/test-python): a missing one is a failure, not a skip.
+            pytest.fail(f"POSEMBLE_BIN names no posemble binary: {e}")
         pytest.skip(f"the posemble binary is not built: {e}")
     if subprocess.run([b, "merge", "--help"], capture_output=True).returncode != 0:
         pytest.fail(f"{b} has no `merge` command: it predates sharding, rebuild it (cargo build --release)")
