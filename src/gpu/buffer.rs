@@ -137,57 +137,45 @@ pub fn map_read<T: bytemuck::Pod>(ctx: &GpuContext, staging: &wgpu::Buffer, labe
 
 /// Byte ranges `(offset, bytes)` of one buffer, read in one submission and one map (each a multiple of 4 bytes).
 pub fn read_ranges(ctx: &GpuContext, src: &wgpu::Buffer, ranges: &[(u64, u64)], label: &str) -> Result<Vec<Vec<u8>>> {
-    let mut total = 0u64;
     for &(off, bytes) in ranges {
-        if bytes % wgpu::COPY_BUFFER_ALIGNMENT != 0 || off % wgpu::COPY_BUFFER_ALIGNMENT != 0 {
+        if off % wgpu::COPY_BUFFER_ALIGNMENT != 0 {
             return Err(Error::invalid(format!("read {label}"), format!("{bytes} B at {off}: not multiples of 4")));
         }
         if off.checked_add(bytes).is_none_or(|end| end > src.size()) {
             return Err(Error::invalid(format!("read {label}"), format!("{bytes} B at {off} past {} B", src.size())));
         }
-        total += bytes;
     }
-    if total == 0 {
+    if ranges.iter().all(|&(_, bytes)| bytes == 0) {
         return Ok(ranges.iter().map(|_| Vec::new()).collect());
     }
-    let staging = ctx.device.create_buffer(&wgpu::BufferDescriptor {
-        label: Some(&format!("{label} (download)")),
-        size: total,
-        usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-        mapped_at_creation: false,
-    });
-    let mut enc = ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some(label) });
-    let mut at = 0u64;
-    for &(off, bytes) in ranges {
-        if bytes > 0 {
-            enc.copy_buffer_to_buffer(src, off, &staging, at, bytes);
-        }
-        at += bytes;
-    }
-    ctx.checked(label, || ctx.submit([enc.finish()]))?;
-    let all: Vec<u8> = map_read(ctx, &staging, label)?;
-    let mut at = 0usize;
-    Ok(ranges
-        .iter()
-        .map(|&(_, b)| {
-            let v = all[at..at + b as usize].to_vec();
-            at += b as usize;
-            v
-        })
-        .collect())
+    let encoder = ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some(label) });
+    let copies: Vec<(&wgpu::Buffer, u64, u64)> = ranges.iter().map(|&(off, bytes)| (src, off, bytes)).collect();
+    stage_and_map(ctx, encoder, &copies, label)
 }
 
 /// Finishes `encoder` with copies of every `(buffer, bytes)` in `sources` into one staging buffer, submits it
 /// once and maps it once: one round trip for all of a batch's results. Returns each source's bytes.
 pub fn read_buffers(
     ctx: &GpuContext,
-    mut encoder: wgpu::CommandEncoder,
+    encoder: wgpu::CommandEncoder,
     sources: &[(&wgpu::Buffer, u64)],
     label: &str,
 ) -> Result<Vec<Vec<u8>>> {
-    let mut offsets = Vec::with_capacity(sources.len());
+    let copies: Vec<(&wgpu::Buffer, u64, u64)> = sources.iter().map(|&(b, bytes)| (b, 0, bytes)).collect();
+    stage_and_map(ctx, encoder, &copies, label)
+}
+
+/// `encoder` plus a copy of every `(buffer, offset, bytes)` into one staging buffer, one submission, one map;
+/// each copy's bytes in order. The one readback path of [`read_ranges`] and [`read_buffers`].
+fn stage_and_map(
+    ctx: &GpuContext,
+    mut encoder: wgpu::CommandEncoder,
+    copies: &[(&wgpu::Buffer, u64, u64)],
+    label: &str,
+) -> Result<Vec<Vec<u8>>> {
+    let mut offsets = Vec::with_capacity(copies.len());
     let mut total = 0u64;
-    for &(_, bytes) in sources {
+    for &(_, _, bytes) in copies {
         if bytes % wgpu::COPY_BUFFER_ALIGNMENT != 0 {
             return Err(Error::invalid(format!("read {label}"), format!("{bytes} B is not a multiple of 4")));
         }
@@ -196,7 +184,7 @@ pub fn read_buffers(
     }
     if total == 0 {
         ctx.checked(label, || ctx.submit([encoder.finish()]))?;
-        return Ok(sources.iter().map(|_| Vec::new()).collect());
+        return Ok(copies.iter().map(|_| Vec::new()).collect());
     }
     let staging = ctx.device.create_buffer(&wgpu::BufferDescriptor {
         label: Some(&format!("{label} (download)")),
@@ -204,12 +192,12 @@ pub fn read_buffers(
         usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
         mapped_at_creation: false,
     });
-    for (&(src, bytes), &off) in sources.iter().zip(&offsets) {
+    for (&(src, src_off, bytes), &off) in copies.iter().zip(&offsets) {
         if bytes > 0 {
-            encoder.copy_buffer_to_buffer(src, 0, &staging, off, bytes);
+            encoder.copy_buffer_to_buffer(src, src_off, &staging, off, bytes);
         }
     }
     ctx.checked(label, || ctx.submit([encoder.finish()]))?;
     let all: Vec<u8> = map_read(ctx, &staging, label)?;
-    Ok(sources.iter().zip(&offsets).map(|(&(_, b), &o)| all[o as usize..(o + b) as usize].to_vec()).collect())
+    Ok(copies.iter().zip(&offsets).map(|(&(_, _, b), &o)| all[o as usize..(o + b) as usize].to_vec()).collect())
 }
