@@ -37,6 +37,9 @@ pub mod simulation;
 pub mod so3;
 pub mod so3_report;
 pub mod stable;
+pub mod stage_plots;
+pub mod stage_sweep;
+pub mod stages;
 pub mod ucs;
 
 pub use metrics::{all_metrics, all_metrics_rows, MetricsConfig, ToolboxMetrics};

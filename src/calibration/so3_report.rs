@@ -104,7 +104,8 @@ impl Pick {
     }
 }
 
-fn gaussian_calibration(recs: &[&DetectionRecord], pick: Pick, step_p: f64) -> Result<GaussianCalibration> {
+/// The χ² calibration of one Gaussian (rotation or translation) over `recs`.
+pub fn gaussian_calibration(recs: &[&DetectionRecord], pick: Pick, step_p: f64) -> Result<GaussianCalibration> {
     let (u, d2) = cdf_values(recs, pick)?;
     let n = u.len();
     let u_cal = pit_ucs(&u, step_p)?;

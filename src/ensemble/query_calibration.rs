@@ -424,6 +424,15 @@ impl GtKeySource {
     }
 }
 
+/// A crop's GT render: where the target instance is visible, and the model point under every pixel.
+#[derive(Clone, Debug, PartialEq)]
+pub struct VisibleGt {
+    /// res² flags: the target is the nearest surface.
+    pub mask: Vec<bool>,
+    /// res² model-frame points, mm (meaningful where the render hit a surface).
+    pub xyz_mm: Vec<[f32; 3]>,
+}
+
 impl QueryCalibration {
     /// Adds one engine result (run with `EngineConfig::keep_debug`): renders `image_gt` (every GT instance of the
     /// image, (obj_id, pose)) into the crop, takes the pixels of instance `target` and the members' keys of their
@@ -437,9 +446,22 @@ impl QueryCalibration {
         target: usize,
         result: &DetectionResult,
     ) -> Result<bool> {
+        Ok(self.add_engine_result_visible(engine, keys, image_gt, target, result)?.is_some())
+    }
+
+    /// [`Self::add_engine_result`], returning the crop's visible mask of `target` and the GT model point under
+    /// every pixel (res², what the render gave), for callers that score more of the crop (`stage_sweep`).
+    pub fn add_engine_result_visible(
+        &mut self,
+        engine: &Engine,
+        keys: &GtKeySource,
+        image_gt: &[(u32, Pose)],
+        target: usize,
+        result: &DetectionResult,
+    ) -> Result<Option<VisibleGt>> {
         let Some(crop) = result.crop else {
             self.skip(result.reason.as_ref().map_or_else(|| "no crop".into(), |r| r.to_string()));
-            return Ok(false);
+            return Ok(None);
         };
         let debug = result.debug.as_ref().ok_or_else(|| {
             Error::invalid("detection result debug", "missing: run the engine with EngineConfig::keep_debug")
@@ -454,7 +476,7 @@ impl QueryCalibration {
             if pose.transform_vec(&mesh.center_mm).z <= 0.0 {
                 if j == target {
                     self.skip(format!("obj_id {obj_id}: the GT pose puts the centre behind the camera"));
-                    return Ok(false);
+                    return Ok(None);
                 }
                 continue;
             }
@@ -467,12 +489,12 @@ impl QueryCalibration {
         let pts: Vec<[f32; 3]> = mask.iter().zip(&out.xyz_mm).filter(|(&v, _)| v).map(|(_, x)| *x).collect();
         if pts.is_empty() {
             self.skip(format!("obj_id {obj_id}: no pixel of the crop shows it under the GT pose"));
-            return Ok(false);
+            return Ok(None);
         }
         let member_keys: Vec<Vec<f32>> =
             (0..debug.queries.len()).map(|m| keys.keys(engine, obj_id, m, &pts)).collect::<Result<_>>()?;
         self.add_crop(&debug.queries, &mask, &member_keys)?;
-        Ok(true)
+        Ok(Some(VisibleGt { mask, xyz_mm: out.xyz_mm }))
     }
 }
 

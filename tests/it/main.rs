@@ -35,6 +35,7 @@ mod run_reports;
 mod shaders;
 mod shards;
 mod shipped_members;
+mod stage_calibration;
 mod synth;
 mod toolkit_equality;
 mod train_augment;

@@ -25,6 +25,7 @@ use std::path::{Path, PathBuf};
 
 mod p3p;
 mod query_cal;
+mod stages;
 mod train;
 
 #[derive(Parser)]
@@ -106,6 +107,9 @@ enum Cmd {
     Uncertainty(calibration::UncertaintyArgs),
     /// The paper's σ-simulation: UCS over a sweep of predicted σ (table + optional plot).
     UcsSim(calibration::UcsSimArgs),
+    /// Where calibration is lost: the simulated source over σ_q × wrong fraction, every pipeline stage
+    /// (queries, correspondences, P3P, refined, ensemble mean) scored by UCS and NLL (JSON, Markdown, PNGs).
+    CalibrationStages(stages::StagesArgs),
     /// Solves P3P problems: P.json {"problems": [{"bearings": [[3],[3],[3]], "points": [[3],[3],[3]]}]} →
     /// S.json {"solutions": [[{"R": [9 row-major], "t": [3]}, …], …]} with x_cam ∝ R·X + t (GPU f32; --cpu: f64).
     P3p {
@@ -303,6 +307,7 @@ fn run(cli: Cli) -> Result<Value> {
         Cmd::EnsembleStats(a) => calibration::ensemble_stats_cmd(&a),
         Cmd::Uncertainty(a) => calibration::uncertainty(&a),
         Cmd::UcsSim(a) => calibration::ucs_sim(&a),
+        Cmd::CalibrationStages(a) => stages::calibration_stages(&a),
         Cmd::Demo(a) => demo::demo(&a),
         Cmd::Infer(a) => infer::infer(&a),
         Cmd::Estimate(a) => infer::estimate(&a),
