@@ -2,8 +2,7 @@
 //! line per (σ_q, wrong fraction) setting, drawn like [`crate::report::plots`] (plotters' bitmap backend, the
 //! shipped DejaVu Sans, 900 × 800 px).
 
-use super::stage_sweep::{PoseStageScore, StageSetting, StageSweepReport};
-use super::stages::{ScalarScore, Stage};
+use super::stages::{PoseStageScore, ScalarScore, Stage, StageSetting, StageSweepReport};
 use crate::report::font::{register_with_plotters, FAMILY};
 use crate::report::plots::{plot_err, save_rgb, PALETTE, PLOT_SIZE_PX};
 use crate::Result;
@@ -64,8 +63,8 @@ fn f3(v: Option<f64>) -> String {
 pub fn stage_tables_markdown(r: &StageSweepReport) -> String {
     let mut md = String::new();
     let head = |md: &mut String, cols: &[&str]| {
-        let _ = writeln!(md, "| σ_q | wrong | {} |", cols.join(" | "));
-        let _ = writeln!(md, "|---|---|{}", "---|".repeat(cols.len()));
+        let _ = writeln!(md, "| setting | {} |", cols.join(" | "));
+        let _ = writeln!(md, "|---|{}", "---|".repeat(cols.len()));
     };
     for part in [PosePart::Rotation, PosePart::Translation] {
         let _ = writeln!(md, "UCS along the pipeline ({} components for the pose stages):\n", part.name());
@@ -80,9 +79,8 @@ pub fn stage_tables_markdown(r: &StageSweepReport) -> String {
                 .map_or("n/a".into(), |c| format!("{:.3} / {:.3}", c.ensemble.ucs, c.member.ucs));
             let _ = writeln!(
                 md,
-                "| {} | {} | {} | {corr} | {} | {} | {} |",
-                s.sigma_q,
-                s.wrong_fraction,
+                "| {} | {} | {corr} | {} | {} | {} |",
+                s.label,
                 f3(stage_ucs(s, Stage::Queries, part)),
                 f3(stage_ucs(s, Stage::Hypotheses, part)),
                 f3(stage_ucs(s, Stage::Refined, part)),
@@ -99,9 +97,8 @@ pub fn stage_tables_markdown(r: &StageSweepReport) -> String {
         };
         let _ = writeln!(
             md,
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {} |",
-            s.sigma_q,
-            s.wrong_fraction,
+            "| {} | {} | {} | {} | {} | {} | {} | {} |",
+            s.label,
             cell(Stage::Queries, PosePart::Rotation),
             cell(Stage::Hypotheses, PosePart::Rotation),
             cell(Stage::Hypotheses, PosePart::Translation),
@@ -117,8 +114,8 @@ pub fn stage_tables_markdown(r: &StageSweepReport) -> String {
         if let Some(c) = &s.correspondences {
             let _ = writeln!(
                 md,
-                "| {} | {} | {:.3} | {:.3} | {:.3} | {} |",
-                s.sigma_q, s.wrong_fraction, c.ensemble.nll, c.member.nll, c.ensemble.mean_p_true, c.surface_samples
+                "| {} | {:.3} | {:.3} | {:.3} | {} |",
+                s.label, c.ensemble.nll, c.member.nll, c.ensemble.mean_p_true, c.surface_samples
             );
         }
     }
@@ -142,9 +139,8 @@ pub fn stage_tables_markdown(r: &StageSweepReport) -> String {
             let Some(p) = p else { continue };
             let _ = writeln!(
                 md,
-                "| {} | {} | {name} | {} | {:.3} | {:.3} | {:.2} / {:.2} | {:.2} | {} | {:+.2} % | {:+.2} |",
-                s.sigma_q,
-                s.wrong_fraction,
+                "| {} | {name} | {} | {:.3} | {:.3} | {:.2} / {:.2} | {:.2} | {} | {:+.2} % | {:+.2} |",
+                s.label,
                 p.detections,
                 p.so3_rotation.ucs,
                 p.translation_3d.ucs,
@@ -221,7 +217,7 @@ fn plot_one(path: &Path, r: &StageSweepReport, part: PosePart) -> Result<()> {
             chart
                 .draw_series(LineSeries::new(pts.clone(), style))
                 .map_err(|e| plot_err(path, e))?
-                .label(format!("σ_q = {}, wrong = {}", s.sigma_q, s.wrong_fraction))
+                .label(s.label.clone())
                 .legend(move |(x, y)| PathElement::new([(x, y), (x + 30, y)], style));
             chart.draw_series(pts.iter().map(|&p| Circle::new(p, 5, c.filled()))).map_err(|e| plot_err(path, e))?;
             let fin: Vec<(f64, f64)> = Stage::ALL
@@ -233,7 +229,7 @@ fn plot_one(path: &Path, r: &StageSweepReport, part: PosePart) -> Result<()> {
         }
         chart
             .configure_series_labels()
-            .position(SeriesLabelPosition::LowerLeft)
+            .position(SeriesLabelPosition::LowerRight)
             .label_font((FAMILY, 20))
             .background_style(WHITE.mix(0.9))
             .border_style(BLACK)

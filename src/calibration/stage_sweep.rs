@@ -1,7 +1,9 @@
 //! Where calibration is lost (issue 17, part 4), measured: the simulated source, which knows the truth, run
 //! through the whole pipeline over a sweep of query noise σ_q × wrong-correspondence fraction, and every stage
 //! scored by [`super::stages`]. Takes a BOP dataset with GT, its models and the engine's settings; gives a
-//! [`StageSweepReport`].
+//! [`StageSweepReport`]. [`StageSweepReport::add_networks`] scores trained members on the same crops: there the
+//! truth is the GT pose and the members' own keys of the GT point, so what the simulated settings isolate (query
+//! noise, wrong matches) shows up mixed.
 //!
 //! Per setting the same GT crops (every stride-th crop with a visible box, at most `max_detections`) go through
 //! one engine with its debug data kept, and per crop:
@@ -18,19 +20,22 @@
 
 use super::detections::{collect_detections, DetectionRecord, Triple};
 use super::evaluation::InstanceEnsemble;
-use super::so3_report::{gaussian_calibration, GaussianCalibration, Pick};
-use super::stages::{categorical_pit, score_categorical, score_scalar, CategoricalScore, EnsembleTriple, ScalarScore};
+use super::so3_report::{gaussian_calibration, Pick};
+use super::stages::{
+    categorical_pit, score_categorical, score_scalar, CorrespondenceScore, EnsembleTriple, PoseStageScore,
+    StageSetting, StageSweepConfig, StageSweepReport,
+};
 use crate::bop::pose_error::ErrorModel;
 use crate::engine::runner::{image_detections, run_images, DetectionSource};
 use crate::engine::{frame_id, Detection, DetectionResult, Engine, EngineConfig, MemberSource, SimulatedEnsemble};
 use crate::ensemble::query_calibration::{GtKeySource, QueryCalibration, QueryCalibrationConfig};
 use crate::ensemble::{MemberPose, Representation};
+use crate::geometry::rotation::nearest_rotation;
 use crate::gpu::GpuContext;
 use crate::io::bop::{BopDataset, Domain, GtInstance};
 use crate::io::models::ModelSet;
 use crate::rng::CounterRng;
 use crate::{Error, Pose, Result};
-use serde::Serialize;
 use std::collections::BTreeMap;
 
 /// Stream word of the PIT draws: [STREAM, crop, pixel · 65 536 + member].
@@ -38,121 +43,6 @@ const PIT_STREAM: u32 = 0x57a6_0001;
 
 /// Most settings (|σ_q| × |wrong fractions|) of one sweep: each is a full engine run over the chosen crops.
 pub const MAX_SETTINGS: usize = 64;
-
-/// What to sweep.
-#[derive(Clone, Debug, PartialEq)]
-pub struct StageSweepConfig {
-    /// Query noise σ_q of every member (keys have amplitude `key_amplitude`).
-    pub sigma_q: Vec<f64>,
-    /// Fractions of object pixels whose query is another surface point's key.
-    pub wrong_fraction: Vec<f64>,
-    /// Members N (≥ 2).
-    pub members: usize,
-    /// Most GT crops per setting (≥ 1).
-    pub max_detections: usize,
-    /// Stop after this many images.
-    pub max_images: Option<usize>,
-    /// Most pixels per crop of the correspondence stage (≥ 1).
-    pub pixels_per_crop: usize,
-    /// Δp of UCS.
-    pub ucs_step: f64,
-    /// Seed of the simulated source and the PIT draws.
-    pub seed: u64,
-}
-
-impl Default for StageSweepConfig {
-    fn default() -> Self {
-        StageSweepConfig {
-            sigma_q: vec![0.3, 1.0],
-            wrong_fraction: vec![0.0, 0.2],
-            members: 10,
-            max_detections: 24,
-            max_images: None,
-            pixels_per_crop: 64,
-            ucs_step: 0.1,
-            seed: 0,
-        }
-    }
-}
-
-/// The correspondence stage.
-#[derive(Clone, Debug, PartialEq, Serialize)]
-pub struct CorrespondenceScore {
-    /// The ensemble's mixture distribution.
-    pub ensemble: CategoricalScore,
-    /// Every member's own distribution, pooled.
-    pub member: CategoricalScore,
-    /// m, the surface samples of the distribution.
-    pub surface_samples: usize,
-    /// Mean distance of the GT point to its nearest sample, mm (the label's own resolution).
-    pub mean_label_distance_mm: f64,
-}
-
-/// A pose stage.
-#[derive(Clone, Debug, PartialEq, Serialize)]
-pub struct PoseStageScore {
-    /// Detections with at least two poses at this stage.
-    pub detections: usize,
-    /// Detections left out for fewer than two poses.
-    pub skipped: usize,
-    /// The rotation matrix's 9 components, pooled (σ = 0 entries left out).
-    pub rotation_matrix: ScalarScore,
-    /// The translation's 3 components, pooled, mm.
-    pub translation: ScalarScore,
-    /// The so(3) χ² calibration.
-    pub so3_rotation: GaussianCalibration,
-    /// The 3-D translation χ² calibration.
-    pub translation_3d: GaussianCalibration,
-    /// Share of detections whose stage mean is not correct at MSSD 0.1·d.
-    pub mean_wrong_share: f64,
-    /// Median over detections of the stage mean's MSSD / d (gated MSSD counts as +∞; null if that is the median).
-    pub median_mssd_over_diameter: Option<f64>,
-    /// Median over detections of (t̄_z − t_z,gt)/t_z,gt, the relative depth error of the stage mean: a shared
-    /// depth bias shows here and in the translation's `mean_z`.
-    pub median_depth_error_rel: f64,
-}
-
-/// One (σ_q, wrong fraction) setting.
-#[derive(Clone, Debug, PartialEq, Serialize)]
-pub struct StageSetting {
-    /// Query noise σ_q.
-    pub sigma_q: f64,
-    /// Wrong-correspondence fraction.
-    pub wrong_fraction: f64,
-    /// GT crops run.
-    pub detections: usize,
-    /// Per stage (by name), the score; absent where the stage had nothing to score (`absent` says why).
-    pub queries: Option<ScalarScore>,
-    /// See `queries`.
-    pub correspondences: Option<CorrespondenceScore>,
-    /// See `queries`.
-    pub hypotheses: Option<PoseStageScore>,
-    /// See `queries`.
-    pub refined: Option<PoseStageScore>,
-    /// See `queries`.
-    pub ensemble_mean: Option<PoseStageScore>,
-    /// Stage name → why it has no score.
-    pub absent: BTreeMap<String, String>,
-}
-
-/// The whole sweep.
-#[derive(Clone, Debug, PartialEq, Serialize)]
-pub struct StageSweepReport {
-    /// Always "SIMULATED": only the simulated source knows the truth at every stage.
-    pub source: &'static str,
-    /// Members N.
-    pub members: usize,
-    /// ddof of every σ.
-    pub ddof: usize,
-    /// Δp of UCS.
-    pub ucs_step: f64,
-    /// Pixels per crop of the correspondence stage.
-    pub pixels_per_crop: usize,
-    /// Seed.
-    pub seed: u64,
-    /// The settings, σ_q-major.
-    pub settings: Vec<StageSetting>,
-}
 
 /// Runs the sweep (see the module docs). `progress` gets one line per setting. Errors: bad settings (naming the
 /// field), a dataset without GT crops, and what the engine refuses.
@@ -166,12 +56,7 @@ pub fn stage_sweep(
 ) -> Result<StageSweepReport> {
     validate(cfg)?;
     let crops = choose_crops(ds, cfg)?;
-    if crops.is_empty() {
-        return Err(Error::invalid("dataset", "no GT crop with a visible box and GT"));
-    }
-    let error_models: BTreeMap<u32, ErrorModel> =
-        models.models.iter().map(|m| Ok((m.id, ErrorModel::new(&m.mesh, &m.info)?))).collect::<Result<_>>()?;
-    let infos = models.models.iter().map(|m| (m.id, m.info.clone())).collect();
+    let scorer = Scorer::new(models, ds, crops, engine_config, cfg)?;
     let mut settings = Vec::new();
     for &sigma_q in &cfg.sigma_q {
         for &wrong in &cfg.wrong_fraction {
@@ -182,25 +67,14 @@ pub fn stage_sweep(
                 seed: cfg.seed,
                 ..SimulatedEnsemble::default()
             });
-            let mut ec = *engine_config;
-            ec.keep_debug = true;
-            let engine = Engine::new(ctx, models, source, ec)?;
-            let mut acc = SettingAccumulator::new(&engine, models, cfg)?;
-            for img in &crops {
-                acc.add_image(&engine, ds, img)?;
-            }
-            let s = acc.finish(ds, &infos, &error_models, &engine, sigma_q, wrong)?;
-            progress(&format!(
-                "σ_q = {sigma_q}, wrong = {wrong}: {} crops, UCS queries {} → mean R {}",
-                s.detections,
-                fmt_opt(s.queries.as_ref().map(|q| q.ucs)),
-                fmt_opt(s.ensemble_mean.as_ref().map(|m| m.rotation_matrix.ucs))
-            ));
+            let label = format!("σ_q = {sigma_q}, wrong = {wrong}");
+            let s = scorer.score(ctx, source, label, Some((sigma_q, wrong)))?;
+            progress(&progress_line(&s));
             settings.push(s);
         }
     }
     Ok(StageSweepReport {
-        source: "SIMULATED",
+        source: "SIMULATED".into(),
         members: cfg.members,
         ddof: engine_config.stats.ddof,
         ucs_step: cfg.ucs_step,
@@ -208,6 +82,92 @@ pub fn stage_sweep(
         seed: cfg.seed,
         settings,
     })
+}
+
+impl StageSweepReport {
+    /// Scores an ensemble of networks (`MemberSource::Networks`) on the same crops and appends it as a setting
+    /// labelled "networks (N members)" (the caller may name them further through the returned setting). Its queries and correspondences are scored against the members' own keys of the GT point,
+    /// as `infer --gt-crops` does; the simulated settings say what each stage loses when the truth is known.
+    /// Errors: as [`stage_sweep`], and a source that is not networks.
+    pub fn add_networks(
+        &mut self,
+        ctx: &GpuContext,
+        models: &ModelSet,
+        ds: &BopDataset,
+        engine_config: &EngineConfig,
+        cfg: &StageSweepConfig,
+        source: MemberSource,
+    ) -> Result<&mut StageSetting> {
+        if !matches!(source, MemberSource::Networks { .. }) {
+            return Err(Error::invalid("source", "add_networks takes trained networks; the sweep has the simulated"));
+        }
+        validate(cfg)?;
+        let crops = choose_crops(ds, cfg)?;
+        let label = format!("networks ({} members)", source.len());
+        let s = Scorer::new(models, ds, crops, engine_config, cfg)?.score(ctx, source, label, None)?;
+        self.source = "SIMULATED + networks".into();
+        self.settings.push(s);
+        let last = self.settings.len() - 1;
+        Ok(&mut self.settings[last])
+    }
+}
+
+/// The progress line of one setting.
+pub fn progress_line(s: &StageSetting) -> String {
+    format!(
+        "{}: {} crops, UCS queries {} → mean R {}",
+        s.label,
+        s.detections,
+        fmt_opt(s.queries.as_ref().map(|q| q.ucs)),
+        fmt_opt(s.ensemble_mean.as_ref().map(|m| m.rotation_matrix.ucs))
+    )
+}
+
+/// What every setting shares: the crops, the error models and the engine settings.
+struct Scorer<'a> {
+    models: &'a ModelSet,
+    ds: &'a BopDataset,
+    crops: Vec<ImageCrops>,
+    error_models: BTreeMap<u32, ErrorModel>,
+    infos: BTreeMap<u32, crate::io::models_info::ModelInfo>,
+    engine_config: EngineConfig,
+    cfg: &'a StageSweepConfig,
+}
+
+impl<'a> Scorer<'a> {
+    fn new(
+        models: &'a ModelSet,
+        ds: &'a BopDataset,
+        crops: Vec<ImageCrops>,
+        engine_config: &EngineConfig,
+        cfg: &'a StageSweepConfig,
+    ) -> Result<Self> {
+        if crops.is_empty() {
+            return Err(Error::invalid("dataset", "no GT crop with a visible box and GT"));
+        }
+        let error_models =
+            models.models.iter().map(|m| Ok((m.id, ErrorModel::new(&m.mesh, &m.info)?))).collect::<Result<_>>()?;
+        let infos = models.models.iter().map(|m| (m.id, m.info.clone())).collect();
+        let mut engine_config = *engine_config;
+        engine_config.keep_debug = true;
+        Ok(Scorer { models, ds, crops, error_models, infos, engine_config, cfg })
+    }
+
+    /// One engine over every chosen crop, every stage scored.
+    fn score(
+        &self,
+        ctx: &GpuContext,
+        source: MemberSource,
+        label: String,
+        simulated: Option<(f64, f64)>,
+    ) -> Result<StageSetting> {
+        let engine = Engine::new(ctx, self.models, source, self.engine_config)?;
+        let mut acc = SettingAccumulator::new(&engine, self.models, self.cfg)?;
+        for img in &self.crops {
+            acc.add_image(&engine, self.ds, img)?;
+        }
+        acc.finish(self.ds, &self.infos, &self.error_models, &engine, label, simulated)
+    }
 }
 
 fn fmt_opt(v: Option<f64>) -> String {
@@ -343,8 +303,13 @@ impl<'a> SettingAccumulator<'a> {
             }
             let instance = GtInstance { scene_id: img.scene_id, im_id: img.im_id, gt_id, obj_id: det.obj_id };
             let gt = img.image_gt[gt_id].1;
-            let hyp = res.members.iter().filter_map(|m| m.pose.map(|pose| MemberPose { pose, score: m.score }));
-            let refined = res.members.iter().filter_map(|m| m.refined.map(|pose| MemberPose { pose, score: m.score }));
+            // f32 solutions carry |RᵀR − I| up to ~1e-4: projected onto SO(3) as the engine's statistics do.
+            let exact = |p: Option<Pose>, score| {
+                let p = p?;
+                Some(MemberPose { pose: Pose::new(nearest_rotation(&p.r).ok()?, p.t_mm), score })
+            };
+            let hyp = res.members.iter().filter_map(|m| exact(m.pose, m.score));
+            let refined = res.members.iter().filter_map(|m| exact(m.refined, m.score));
             let lists: [Vec<MemberPose>; 3] =
                 [hyp.collect(), refined.collect(), res.member_poses.iter().map(|(_, p)| *p).collect()];
             for (stage, members) in self.poses.iter_mut().zip(lists) {
@@ -416,15 +381,15 @@ impl<'a> SettingAccumulator<'a> {
         infos: &BTreeMap<u32, crate::io::models_info::ModelInfo>,
         error_models: &BTreeMap<u32, ErrorModel>,
         engine: &Engine,
-        sigma_q: f64,
-        wrong_fraction: f64,
+        label: String,
+        simulated: Option<(f64, f64)>,
     ) -> Result<StageSetting> {
         let step = self.cfg.ucs_step;
         let stats = engine.config().stats;
         let mut absent = BTreeMap::new();
         let queries = match self.queries.triples() {
             Ok((mu, sd, y)) if !mu.is_empty() => {
-                let n = self.cfg.members;
+                let n = engine.members();
                 let t: Vec<EnsembleTriple> = (0..mu.len())
                     .map(|i| EnsembleTriple { mean: mu[i], std: sd[i], truth: y[i], members: n })
                     .collect();
@@ -461,8 +426,9 @@ impl<'a> SettingAccumulator<'a> {
         let mut it = pose_scores.into_iter();
         let (hypotheses, refined, ensemble_mean) = (it.next().flatten(), it.next().flatten(), it.next().flatten());
         Ok(StageSetting {
-            sigma_q,
-            wrong_fraction,
+            label,
+            sigma_q: simulated.map(|s| s.0),
+            wrong_fraction: simulated.map(|s| s.1),
             detections: self.crops as usize,
             queries,
             correspondences,
@@ -502,6 +468,7 @@ fn pose_stage(
     Ok(PoseStageScore {
         detections: records.len(),
         skipped,
+        member_poses: records.iter().map(|r| r.members).sum(),
         rotation_matrix: score_scalar(
             &format!("{name} rotation matrix"),
             &component_triples(records, Representation::RotationMatrix),

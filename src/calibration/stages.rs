@@ -1,7 +1,8 @@
 //! Where calibration is lost (issue 17, part 4): the scores one pipeline stage gets, by the same UCS / NLL
 //! machinery at every stage. Takes an ensemble's predictions at one stage (per-component (μ, σ, y) with the member
 //! count, or a categorical distribution over surface samples with the true sample); gives [`ScalarScore`] and
-//! [`CategoricalScore`]. [`super::stage_sweep`] runs the simulated source through the pipeline and fills them.
+//! [`CategoricalScore`], and the stage sweep's configuration and report types (the sweep, which runs the simulated
+//! source and networks through the pipeline, fills them).
 //!
 //! Scalar stages (queries, pose components): the paper's Gaussian N(μ, σ²), σ the members' std with the
 //! statistics' ddof, scored by its quantile reliability diagram, UCS and mean NLL. Beside it two finite-N
@@ -23,10 +24,12 @@
 use super::metrics::nll_gaussian;
 use super::reliability::ReliabilityDiagram;
 use super::so3::{ks_uniform, pit_ucs};
+use super::so3_report::GaussianCalibration;
 use super::ucs::ucs;
 use crate::{Error, Result};
 use serde::Serialize;
 use statrs::distribution::{ContinuousCDF, StudentsT};
+use std::collections::BTreeMap;
 
 /// The pipeline stages, in data-flow order.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Serialize)]
@@ -210,4 +213,125 @@ pub fn score_categorical(what: &str, pit: &[f64], neg_log_p_true: &[f64], step_p
         mean_p_true: neg_log_p_true.iter().map(|v| (-v).exp()).sum::<f64>() / n,
         reliability: u.diagram,
     })
+}
+
+// The stage sweep's configuration and report.
+
+/// What to sweep.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StageSweepConfig {
+    /// Query noise σ_q of every member (keys have amplitude `key_amplitude`).
+    pub sigma_q: Vec<f64>,
+    /// Fractions of object pixels whose query is another surface point's key.
+    pub wrong_fraction: Vec<f64>,
+    /// Members N (≥ 2).
+    pub members: usize,
+    /// Most GT crops per setting (≥ 1).
+    pub max_detections: usize,
+    /// Stop after this many images.
+    pub max_images: Option<usize>,
+    /// Most pixels per crop of the correspondence stage (≥ 1).
+    pub pixels_per_crop: usize,
+    /// Δp of UCS.
+    pub ucs_step: f64,
+    /// Seed of the simulated source and the PIT draws.
+    pub seed: u64,
+}
+
+impl Default for StageSweepConfig {
+    fn default() -> Self {
+        StageSweepConfig {
+            sigma_q: vec![0.3, 1.0],
+            wrong_fraction: vec![0.0, 0.2],
+            members: 10,
+            max_detections: 24,
+            max_images: None,
+            pixels_per_crop: 64,
+            ucs_step: 0.1,
+            seed: 0,
+        }
+    }
+}
+
+/// The correspondence stage.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct CorrespondenceScore {
+    /// The ensemble's mixture distribution.
+    pub ensemble: CategoricalScore,
+    /// Every member's own distribution, pooled.
+    pub member: CategoricalScore,
+    /// m, the surface samples of the distribution.
+    pub surface_samples: usize,
+    /// Mean distance of the GT point to its nearest sample, mm (the label's own resolution).
+    pub mean_label_distance_mm: f64,
+}
+
+/// A pose stage.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct PoseStageScore {
+    /// Detections with at least two poses at this stage.
+    pub detections: usize,
+    /// Detections left out for fewer than two poses.
+    pub skipped: usize,
+    /// Member poses over those detections (at `refined`, the members whose refinement succeeded).
+    pub member_poses: usize,
+    /// The rotation matrix's 9 components, pooled (σ = 0 entries left out).
+    pub rotation_matrix: ScalarScore,
+    /// The translation's 3 components, pooled, mm.
+    pub translation: ScalarScore,
+    /// The so(3) χ² calibration.
+    pub so3_rotation: GaussianCalibration,
+    /// The 3-D translation χ² calibration.
+    pub translation_3d: GaussianCalibration,
+    /// Share of detections whose stage mean is not correct at MSSD 0.1·d.
+    pub mean_wrong_share: f64,
+    /// Median over detections of the stage mean's MSSD / d (gated MSSD counts as +∞; null if that is the median).
+    pub median_mssd_over_diameter: Option<f64>,
+    /// Median over detections of (t̄_z − t_z,gt)/t_z,gt, the relative depth error of the stage mean: a shared
+    /// depth bias shows here and in the translation's `mean_z`.
+    pub median_depth_error_rel: f64,
+}
+
+/// One setting: a (σ_q, wrong fraction) of the simulated source, or an ensemble of networks.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct StageSetting {
+    /// What ran, for tables and legends ("σ_q = 0.3, wrong = 0", or the caller's label for networks).
+    pub label: String,
+    /// Query noise σ_q of the simulated source; None for networks.
+    pub sigma_q: Option<f64>,
+    /// Wrong-correspondence fraction of the simulated source; None for networks.
+    pub wrong_fraction: Option<f64>,
+    /// GT crops run.
+    pub detections: usize,
+    /// Per stage (by name), the score; absent where the stage had nothing to score (`absent` says why).
+    pub queries: Option<ScalarScore>,
+    /// See `queries`.
+    pub correspondences: Option<CorrespondenceScore>,
+    /// See `queries`.
+    pub hypotheses: Option<PoseStageScore>,
+    /// See `queries`.
+    pub refined: Option<PoseStageScore>,
+    /// See `queries`.
+    pub ensemble_mean: Option<PoseStageScore>,
+    /// Stage name → why it has no score.
+    pub absent: BTreeMap<String, String>,
+}
+
+/// The whole sweep.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct StageSweepReport {
+    /// "SIMULATED", or "SIMULATED + networks" once [`StageSweepReport::add_networks`] added a setting.
+    pub source: String,
+    /// Members N of the simulated settings.
+    pub members: usize,
+    /// ddof of every σ.
+    pub ddof: usize,
+    /// Δp of UCS.
+    pub ucs_step: f64,
+    /// Pixels per crop of the correspondence stage.
+    pub pixels_per_crop: usize,
+    /// Seed.
+    pub seed: u64,
+    /// The settings, σ_q-major.
+    pub settings: Vec<StageSetting>,
 }

@@ -5,11 +5,12 @@ use crate::common;
 use crate::gpu_shared::ctx;
 use posemble::calibration::so3::ks_uniform;
 use posemble::calibration::stage_plots::stage_tables_markdown;
-use posemble::calibration::stage_sweep::{stage_sweep, StageSweepConfig};
+use posemble::calibration::stage_sweep::stage_sweep;
+use posemble::calibration::stages::StageSweepConfig;
 use posemble::calibration::stages::{
     categorical_pit, exchangeable_scalar_cdf, exchangeable_z2_mean, score_scalar, student_t_cdf, EnsembleTriple,
 };
-use posemble::engine::EngineConfig;
+use posemble::engine::{EngineConfig, MemberSource, SimulatedEnsemble};
 use posemble::io::bop::BopDataset;
 use posemble::io::models::ModelSet;
 use posemble::rng::CounterRng;
@@ -143,7 +144,7 @@ fn small_engine() -> EngineConfig {
     c
 }
 
-fn sweep(sigma_q: Vec<f64>, wrong_fraction: Vec<f64>) -> posemble::calibration::stage_sweep::StageSweepReport {
+fn sweep(sigma_q: Vec<f64>, wrong_fraction: Vec<f64>) -> posemble::calibration::stages::StageSweepReport {
     let models = ModelSet::load(dataset().join("models")).expect("models");
     let ds = BopDataset::open(dataset(), "test").expect("ds");
     let cfg = StageSweepConfig {
@@ -162,7 +163,7 @@ fn sweep(sigma_q: Vec<f64>, wrong_fraction: Vec<f64>) -> posemble::calibration::
 fn stage_sweep_scores_every_stage_and_is_deterministic() {
     let r = sweep(vec![0.2, 1.5], vec![0.0]);
     assert_eq!(r.settings.len(), 2);
-    assert_eq!((r.source, r.members, r.ddof), ("SIMULATED", 4, 0));
+    assert_eq!((r.source.as_str(), r.members, r.ddof), ("SIMULATED", 4, 0));
     for s in &r.settings {
         assert!(s.detections >= 2, "{} crops", s.detections);
         assert!(s.absent.is_empty(), "{:?}", s.absent);
@@ -189,7 +190,7 @@ fn stage_sweep_scores_every_stage_and_is_deterministic() {
     let again = sweep(vec![0.2], vec![0.0]);
     assert_eq!(again.settings[0], r.settings[0]);
     let md = stage_tables_markdown(&r);
-    assert!(md.contains("| 0.2 | 0 |") && md.contains("| 1.5 | 0 |"), "{md}");
+    assert!(md.contains("| σ_q = 0.2, wrong = 0 |") && md.contains("| σ_q = 1.5, wrong = 0 |"), "{md}");
 
     // Bad settings name the field.
     let models = ModelSet::load(dataset().join("models")).expect("models");
@@ -203,6 +204,12 @@ fn stage_sweep_scores_every_stage_and_is_deterministic() {
         let e = stage_sweep(ctx(), &models, &ds, &small_engine(), &cfg, &mut |_| {}).unwrap_err().to_string();
         assert!(e.contains(field), "{field}: {e}");
     }
+    // Networks only: the simulated source is the sweep's own.
+    let mut r = r;
+    let sim = MemberSource::Simulated(SimulatedEnsemble::default());
+    let cfg = StageSweepConfig::default();
+    let e = r.add_networks(ctx(), &models, &ds, &small_engine(), &cfg, sim).unwrap_err().to_string();
+    assert!(e.contains("source"), "{e}");
 }
 
 #[test]
@@ -224,7 +231,7 @@ fn calibration_stages_cli_writes_json_markdown_and_plots() {
         serde_json::from_str(&std::fs::read_to_string(out.join("stages.json")).unwrap()).unwrap();
     assert_eq!(json["settings"][0]["sigma_q"], 0.5);
     assert!(json["settings"][0]["correspondences"]["ensemble"]["ucs"].is_number());
-    assert!(std::fs::read_to_string(out.join("stages.md")).unwrap().contains("| 0.5 | 0.1 |"));
+    assert!(std::fs::read_to_string(out.join("stages.md")).unwrap().contains("| σ_q = 0.5, wrong = 0.1 |"));
     for png in ["stages_ucs_rotation.png", "stages_ucs_translation.png"] {
         let img = image::open(out.join(png)).unwrap();
         assert_eq!((img.width(), img.height()), (900, 800), "{png}");
@@ -239,4 +246,34 @@ fn calibration_stages_cli_writes_json_markdown_and_plots() {
         .unwrap();
     assert_ne!(bad.status.code(), Some(0));
     assert!(String::from_utf8_lossy(&bad.stderr).contains("wrong_fraction"));
+}
+
+/// `--weights` scores trained members on the same crops as one more setting (two shipped members, CPU backend).
+#[test]
+fn calibration_stages_cli_scores_trained_members_too() {
+    let out = common::tmp_dir("stages_cli_networks");
+    let run = Command::new(env!("CARGO_BIN_EXE_posemble"))
+        .args(["calibration-stages", "--dataset"])
+        .arg(dataset())
+        .arg("--out")
+        .arg(&out)
+        .args(["--sigma-q", "0.5", "--wrong", "0", "--members", "3", "--max-detections", "2"])
+        .args(["--pixels-per-crop", "8", "--res", "64", "--hypotheses", "40", "--nets-backend", "cpu"])
+        .arg("--weights")
+        .arg(common::asset("members/member_s0.safetensors"))
+        .arg("--weights")
+        .arg(common::asset("members/member_s1.safetensors"))
+        .output()
+        .unwrap();
+    assert_eq!(run.status.code(), Some(0), "{}", String::from_utf8_lossy(&run.stderr));
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("stages.json")).unwrap()).unwrap();
+    assert_eq!(json["source"], "SIMULATED + networks");
+    let n = &json["settings"][1];
+    assert!(n["label"].as_str().unwrap().starts_with("networks (2 members"), "{}", n["label"]);
+    assert!(n["sigma_q"].is_null() && n["wrong_fraction"].is_null());
+    assert_eq!(n["detections"], json["settings"][0]["detections"], "the same crops");
+    assert!(n["correspondences"]["member"]["ucs"].is_number(), "{n}");
+    assert!(n["queries"]["ucs"].is_number(), "{n}");
+    assert!(std::fs::read_to_string(out.join("stages.md")).unwrap().contains("| networks (2 members"));
 }

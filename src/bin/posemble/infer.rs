@@ -157,21 +157,34 @@ impl EngineOpts {
                      shipped assets/members) or --simulated"
                 );
             }
-            let paths = posemble::nets::weights::member_paths(&self.weights)?;
-            let ensemble = posemble::nets::Networks::load(ctx, &paths, self.nets_backend.into())?;
-            let ids = if self.object_ids.is_empty() { models.ids() } else { self.object_ids.clone() };
-            if ids.len() > ensemble.n_objects() {
-                anyhow::bail!(
-                    "{} object ids but the checkpoints hold {} objects: pass --object-ids",
-                    ids.len(),
-                    ensemble.n_objects()
-                );
-            }
-            let object_index: BTreeMap<u32, usize> = ids.iter().enumerate().map(|(i, &id)| (id, i)).collect();
-            MemberSource::Networks { ensemble, object_index, rotation_ensemble: self.rotation_ensemble }
+            networks_source(ctx, models, &self.weights, &self.object_ids, self.nets_backend, self.rotation_ensemble)?
         };
         Ok(Engine::new(ctx, models, source, cfg)?)
     }
+}
+
+/// Trained members from `--weights` (files or folders), on `backend`, for the models' objects (`object_ids` in
+/// the checkpoints' object order; default: the models' ids, sorted).
+pub fn networks_source(
+    ctx: &GpuContext,
+    models: &ModelSet,
+    weights: &[PathBuf],
+    object_ids: &[u32],
+    backend: NetsBackendArg,
+    rotation_ensemble: bool,
+) -> Result<MemberSource> {
+    let paths = posemble::nets::weights::member_paths(weights)?;
+    let ensemble = posemble::nets::Networks::load(ctx, &paths, backend.into())?;
+    let ids = if object_ids.is_empty() { models.ids() } else { object_ids.to_vec() };
+    if ids.len() > ensemble.n_objects() {
+        anyhow::bail!(
+            "{} object ids but the checkpoints hold {} objects: pass --object-ids",
+            ids.len(),
+            ensemble.n_objects()
+        );
+    }
+    let object_index: BTreeMap<u32, usize> = ids.iter().enumerate().map(|(i, &id)| (id, i)).collect();
+    Ok(MemberSource::Networks { ensemble, object_index, rotation_ensemble })
 }
 
 /// `infer` / `estimate` arguments.

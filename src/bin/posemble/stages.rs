@@ -1,10 +1,12 @@
 //! `posemble calibration-stages`: where calibration is lost along the pipeline (issue 17, part 4), a thin layer
 //! over [`posemble::calibration::stage_sweep`] that writes OUT/stages.json, OUT/stages.md and the PNGs.
 
+use crate::infer::{networks_source, NetsBackendArg};
 use anyhow::Result;
 use clap::Args;
 use posemble::calibration::stage_plots::{plot_stages, stage_tables_markdown};
-use posemble::calibration::stage_sweep::{stage_sweep, StageSweepConfig};
+use posemble::calibration::stage_sweep::{progress_line, stage_sweep};
+use posemble::calibration::stages::StageSweepConfig;
 use posemble::engine::EngineConfig;
 use posemble::gpu::GpuContext;
 use posemble::io::bop::BopDataset;
@@ -16,7 +18,7 @@ use std::path::PathBuf;
 /// `posemble calibration-stages` arguments.
 #[derive(Args)]
 pub struct StagesArgs {
-    /// BOP dataset with GT (the simulated source fakes the networks from it).
+    /// BOP dataset with GT (the simulated source fakes the networks from it; `--weights` runs real ones on it too).
     #[arg(long)]
     dataset: PathBuf,
     /// Split folder.
@@ -64,6 +66,16 @@ pub struct StagesArgs {
     /// Seed of the simulated source and the PIT draws.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Also score trained members (SurfEmb .ckpt / .safetensors files or a folder, such as assets/members) on the
+    /// same crops, as one more setting.
+    #[arg(long)]
+    weights: Vec<PathBuf>,
+    /// obj_ids in the checkpoints' object order, comma-separated (default: the models' ids, sorted).
+    #[arg(long, value_delimiter = ',')]
+    object_ids: Vec<u32>,
+    /// Where the networks run (`auto`, `wgsl`, `cpu`).
+    #[arg(long, value_enum, default_value_t = NetsBackendArg::Auto)]
+    nets_backend: NetsBackendArg,
 }
 
 /// Runs the sweep and writes its files; gives a summary.
@@ -93,7 +105,14 @@ pub fn calibration_stages(a: &StagesArgs) -> Result<Value> {
         seed: a.seed,
     };
     let ctx = GpuContext::shared()?;
-    let report = stage_sweep(ctx, &models, &ds, &ec, &cfg, &mut |line| eprintln!("posemble: {line}"))?;
+    let mut report = stage_sweep(ctx, &models, &ds, &ec, &cfg, &mut |line| eprintln!("posemble: {line}"))?;
+    if !a.weights.is_empty() {
+        let source = networks_source(ctx, &models, &a.weights, &a.object_ids, a.nets_backend, false)?;
+        let names: Vec<String> = a.weights.iter().map(|p| p.display().to_string()).collect();
+        let s = report.add_networks(ctx, &models, &ds, &ec, &cfg, source)?;
+        s.label = format!("{}: {}", s.label.trim_end_matches(')'), names.join(", ")) + ")";
+        eprintln!("posemble: {}", progress_line(s));
+    }
     posemble::report::finite::check_finite("calibration stages", &report)?;
     std::fs::create_dir_all(&a.out).map_err(|e| Error::io(&a.out, e))?;
     let jp = a.out.join("stages.json");
