@@ -177,7 +177,7 @@ fn plot_one(path: &Path, r: &StageSweepReport, part: PosePart) -> Result<()> {
     {
         let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
         root.fill(&WHITE).map_err(|e| plot_err(path, e))?;
-        let title = format!("Where calibration is lost ({}, N = {}, SIMULATED)", part.name(), r.members);
+        let title = format!("UCS by stage ({}, N = {}, {})", part.name(), r.members, r.source);
         let mut chart = ChartBuilder::on(&root)
             .caption(title, (FAMILY, 26))
             .margin(20)
